@@ -1,0 +1,432 @@
+//! Parameters, force terms and control laws of the model on S² (MODEL.md §1–§2) and of the flat
+//! R³ comparison model (§3), as one right-hand side `f(t, y)`.
+
+use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
+use crate::state::State;
+use thiserror::Error;
+
+/// Which space the bodies live in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Geometry {
+    /// The unit sphere S² with the paper's projected forces (main1).
+    Sphere,
+    /// The flat R³ comparison model of Section 2.3.
+    Flat,
+}
+
+/// The extra control `U_i` (sphere) or `u_i` (flat) of every agent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlLaw {
+    /// `U_i = 0` (U2): practical rendezvous; on the flat model `u_i = 0`.
+    None,
+    /// U1 exactly as printed: `2<w_γ,q_i>(q_i × p_i) + w_γ' × q_i`.
+    Paper,
+    /// U1 corrected by erratum E1: the printed law minus `<w_γ,q_i>(w_γ - <w_γ,q_i> q_i/|q_i|²)`.
+    Exact,
+    /// Flat model only: `u_i = u_γ`, the agents know the target's acceleration.
+    MatchTarget,
+}
+
+/// How the cooperative control weights the pairs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Cooperation {
+    /// Constant σ through the mean position `q̄`: O(N), the form the theorems use.
+    MeanField,
+    /// A distance kernel `σ_ij = σ(|q_i - q_j|²)` summed over all pairs: O(N²).
+    Pairwise(Kernel),
+}
+
+/// A distance kernel `σ(r²)`, scaled by the model's `sigma` (κ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Kernel {
+    /// `σ(r²) = κ`, evaluated pair by pair (the reference for the kernel path).
+    Constant,
+    /// Cucker–Smale: `σ(r²) = κ / (1 + r²)^β`.
+    CuckerSmale {
+        /// The decay exponent β ≥ 0.
+        beta: f64,
+    },
+}
+
+/// The target's control input `u_γ(t)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TargetLaw {
+    /// The paper's `u_γ(t) = a (cos t, sin t, 1)`, evaluated at every RK4 stage time.
+    Periodic {
+        /// The amplitude a.
+        a: f64,
+    },
+    /// A constant `u_γ`.
+    Constant(Vec3),
+    /// Taken from outside (commands) and held constant over each step (zero-order hold).
+    External,
+}
+
+/// The model's parameters as given, before validation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelSpec {
+    /// Sphere or flat comparison model.
+    pub geometry: Geometry,
+    /// The number of agents N.
+    pub n: usize,
+    /// The cooperative coupling σ (κ for a kernel).
+    pub sigma: f64,
+    /// Mean-field constant σ or a pairwise kernel.
+    pub cooperation: Cooperation,
+    /// Bonding to the target, c_q.
+    pub c_q: f64,
+    /// Velocity alignment with the target, c_p.
+    pub c_p: f64,
+    /// Flocking strength ψ (0 switches the O(N²) term off).
+    pub psi: f64,
+    /// Radial feedback k0 (0 switches it off; sphere only).
+    pub k0: f64,
+    /// The agents' extra control law.
+    pub law: ControlLaw,
+    /// The target's input.
+    pub target_law: TargetLaw,
+}
+
+/// A parameter that cannot be used, naming the field to fix.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ParamsError {
+    /// N = 0.
+    #[error("n must be at least 1 (the model needs agents)")]
+    NoAgents,
+    /// A NaN or infinite parameter.
+    #[error("{field} must be a finite number, got {value}")]
+    NonFinite {
+        /// The parameter's scenario key.
+        field: &'static str,
+        /// The offending value.
+        value: f64,
+    },
+    /// A parameter that must not be negative.
+    #[error("{field} must be ≥ 0, got {value}")]
+    Negative {
+        /// The parameter's scenario key.
+        field: &'static str,
+        /// The offending value.
+        value: f64,
+    },
+    /// A control law that does not exist for the geometry.
+    #[error("law `{law}` is not defined for model `{geometry}` (use {allowed})")]
+    LawNotForGeometry {
+        /// The law's name.
+        law: &'static str,
+        /// The geometry's name.
+        geometry: &'static str,
+        /// The laws that are allowed.
+        allowed: &'static str,
+    },
+    /// The radial feedback only makes sense on the sphere.
+    #[error("k0 (radial feedback) applies only to model = \"sphere\", got k0 = {k0}")]
+    FeedbackOnFlat {
+        /// The offending value.
+        k0: f64,
+    },
+}
+
+impl Geometry {
+    /// The scenario name of the geometry.
+    pub fn name(self) -> &'static str {
+        match self {
+            Geometry::Sphere => "sphere",
+            Geometry::Flat => "flat",
+        }
+    }
+}
+
+impl ControlLaw {
+    /// The scenario name of the law.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControlLaw::None => "none",
+            ControlLaw::Paper => "paper",
+            ControlLaw::Exact => "exact",
+            ControlLaw::MatchTarget => "target",
+        }
+    }
+}
+
+impl TargetLaw {
+    /// `u_γ(t)`; `held` is the input in force for [`TargetLaw::External`].
+    #[inline]
+    pub fn input(&self, t: f64, held: &Vec3) -> Vec3 {
+        match *self {
+            TargetLaw::Periodic { a } => Vec3::new(a * t.cos(), a * t.sin(), a),
+            TargetLaw::Constant(u) => u,
+            TargetLaw::External => *held,
+        }
+    }
+
+    /// Whether the input changes within a step (then RK4 evaluates it at each stage time).
+    pub fn is_builtin(&self) -> bool {
+        !matches!(self, TargetLaw::External)
+    }
+}
+
+/// Validated parameters and the right-hand side of the ODE.
+#[derive(Debug, Clone)]
+pub struct Model {
+    spec: ModelSpec,
+    inv_n: f64,
+}
+
+/// Per-stage working memory of the right-hand side (unit positions for the flocking term).
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    unit: Vec<Vec3>,
+}
+
+impl Scratch {
+    /// Scratch sized for `n` agents.
+    pub fn new(n: usize) -> Self {
+        Scratch { unit: vec![Vec3::zeros(); n] }
+    }
+}
+
+fn finite(field: &'static str, value: f64) -> Result<f64, ParamsError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(ParamsError::NonFinite { field, value })
+    }
+}
+
+fn non_negative(field: &'static str, value: f64) -> Result<f64, ParamsError> {
+    finite(field, value)?;
+    if value < 0.0 {
+        Err(ParamsError::Negative { field, value })
+    } else {
+        Ok(value)
+    }
+}
+
+impl Model {
+    /// Validates every parameter once, so that [`Model::derivative`] cannot fail.
+    pub fn new(spec: ModelSpec) -> Result<Self, ParamsError> {
+        if spec.n == 0 {
+            return Err(ParamsError::NoAgents);
+        }
+        non_negative("sigma", spec.sigma)?;
+        non_negative("c_q", spec.c_q)?;
+        non_negative("c_p", spec.c_p)?;
+        non_negative("psi", spec.psi)?;
+        non_negative("k0", spec.k0)?;
+        if let Cooperation::Pairwise(Kernel::CuckerSmale { beta }) = spec.cooperation {
+            non_negative("beta", beta)?;
+        }
+        match spec.target_law {
+            TargetLaw::Periodic { a } => {
+                finite("a", a)?;
+            }
+            TargetLaw::Constant(u) => {
+                for x in u.iter() {
+                    finite("u", *x)?;
+                }
+            }
+            TargetLaw::External => {}
+        }
+        let law_ok = match spec.geometry {
+            Geometry::Sphere => spec.law != ControlLaw::MatchTarget,
+            Geometry::Flat => matches!(spec.law, ControlLaw::None | ControlLaw::MatchTarget),
+        };
+        if !law_ok {
+            return Err(ParamsError::LawNotForGeometry {
+                law: spec.law.name(),
+                geometry: spec.geometry.name(),
+                allowed: match spec.geometry {
+                    Geometry::Sphere => "\"none\", \"paper\" or \"exact\"",
+                    Geometry::Flat => "\"none\" or \"target\"",
+                },
+            });
+        }
+        if spec.geometry == Geometry::Flat && spec.k0 != 0.0 {
+            return Err(ParamsError::FeedbackOnFlat { k0: spec.k0 });
+        }
+        let inv_n = 1.0 / spec.n as f64;
+        Ok(Model { spec, inv_n })
+    }
+
+    /// The validated parameters.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+
+    /// The number of agents N.
+    pub fn n(&self) -> usize {
+        self.spec.n
+    }
+
+    /// Writes `dy = f(y)` for the input `u = u_γ(t)`. Allocates nothing.
+    ///
+    /// `dy` also receives the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
+    /// (MODEL.md §6); these are diagnostics and never feed back into the motion.
+    pub fn derivative(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch) {
+        debug_assert_eq!(y.n(), self.spec.n);
+        match self.spec.geometry {
+            Geometry::Sphere => self.sphere(u, y, dy, scratch),
+            Geometry::Flat => self.flat(u, y, dy),
+        }
+    }
+
+    fn sphere(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch) {
+        let s = &self.spec;
+        let (qg, pg) = (y.target.q, y.target.p);
+        let qg2 = dot(&qg, &qg);
+        let ug = *u * qg2 - qg * dot(u, &qg);
+        let ag = ug - qg * (dot(&pg, &pg) / qg2);
+        dy.target.q = pg;
+        dy.target.p = ag;
+        // w_γ' from the target's actual acceleration: (q × p)' = p × p + q × p' = q × p'.
+        let w = cross(&qg, &pg);
+        let w_dot = cross(&qg, &ag);
+
+        let mean = match s.cooperation {
+            Cooperation::MeanField => mean(&y.q) * s.sigma,
+            Cooperation::Pairwise(_) => Vec3::zeros(),
+        };
+        if s.psi != 0.0 {
+            for (x, q) in scratch.unit.iter_mut().zip(&y.q) {
+                *x = q / dot(q, q).sqrt();
+            }
+        }
+
+        let mut kinetic = 0.0;
+        for i in 0..s.n {
+            let (q, p) = (y.q[i], y.p[i]);
+            let qq = dot(&q, &q);
+            let mut a = q * (-dot(&p, &p) / qq);
+            a += match s.cooperation {
+                Cooperation::MeanField => mean * qq - q * dot(&q, &mean),
+                Cooperation::Pairwise(kernel) => self.pairwise_sphere(kernel, i, &y.q),
+            };
+            a += (qg * qq - q * dot(&q, &qg)) * s.c_q;
+            a += (rotate_p(&qg, &q, &pg) - p) * s.c_p;
+            match s.law {
+                ControlLaw::None | ControlLaw::MatchTarget => {}
+                ControlLaw::Paper => a += u1(&w, &w_dot, &q, &p),
+                ControlLaw::Exact => {
+                    let wq = dot(&w, &q);
+                    a += u1(&w, &w_dot, &q, &p) - (w - q * (wq / qq)) * wq;
+                }
+            }
+            if s.psi != 0.0 {
+                a += flocking_sphere(i, &scratch.unit, &y.p) * (s.psi * self.inv_n);
+            }
+            if s.k0 != 0.0 {
+                a -= (q - q / qq.sqrt()) * s.k0;
+            }
+            dy.q[i] = p;
+            dy.p[i] = a;
+
+            let v = y.frame_transpose_mul(&(p - cross(&w, &q)));
+            kinetic += dot(&v, &v);
+        }
+        for (ds, col) in dy.frame.iter_mut().zip(&y.frame) {
+            *ds = cross(&w, col);
+        }
+        // 2 c_p E_k with E_k = (1/2N) Σ |v_i|².
+        dy.dissipated = s.c_p * kinetic * self.inv_n;
+    }
+
+    /// `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, the j = i term being zero.
+    fn pairwise_sphere(&self, kernel: Kernel, i: usize, q: &[Vec3]) -> Vec3 {
+        let qi = q[i];
+        let qq = dot(&qi, &qi);
+        let mut weighted = Vec3::zeros();
+        let mut projection = 0.0;
+        for (j, qj) in q.iter().enumerate() {
+            if j == i {
+                continue;
+            }
+            let w = self.kernel_weight(kernel, &(qi - qj));
+            weighted += qj * w;
+            projection += w * dot(&qi, qj);
+        }
+        (weighted * qq - qi * projection) * self.inv_n
+    }
+
+    #[inline(always)]
+    fn kernel_weight(&self, kernel: Kernel, diff: &Vec3) -> f64 {
+        match kernel {
+            Kernel::Constant => self.spec.sigma,
+            Kernel::CuckerSmale { beta } => self.spec.sigma / (1.0 + dot(diff, diff)).powf(beta),
+        }
+    }
+
+    fn flat(&self, u: &Vec3, y: &State, dy: &mut State) {
+        let s = &self.spec;
+        let (qg, pg) = (y.target.q, y.target.p);
+        dy.target.q = pg;
+        dy.target.p = *u;
+        let mean_q = match s.cooperation {
+            Cooperation::MeanField => mean(&y.q),
+            Cooperation::Pairwise(_) => Vec3::zeros(),
+        };
+        let mean_p = if s.psi != 0.0 { mean(&y.p) } else { Vec3::zeros() };
+        let mut kinetic = 0.0;
+        for i in 0..s.n {
+            let (q, p) = (y.q[i], y.p[i]);
+            let mut a = match s.cooperation {
+                Cooperation::MeanField => (mean_q - q) * s.sigma,
+                Cooperation::Pairwise(kernel) => self.pairwise_flat(kernel, i, &y.q),
+            };
+            a += (qg - q) * s.c_q;
+            a += (pg - p) * s.c_p;
+            if s.law == ControlLaw::MatchTarget {
+                a += *u;
+            }
+            if s.psi != 0.0 {
+                a += (mean_p - p) * s.psi;
+            }
+            dy.q[i] = p;
+            dy.p[i] = a;
+            let v = p - pg;
+            kinetic += dot(&v, &v);
+        }
+        dy.frame = [Vec3::zeros(); 3];
+        dy.dissipated = s.c_p * kinetic * self.inv_n;
+    }
+
+    /// `(1/N) Σ_j σ_ij (q_j - q_i)`.
+    fn pairwise_flat(&self, kernel: Kernel, i: usize, q: &[Vec3]) -> Vec3 {
+        let qi = q[i];
+        let mut acc = Vec3::zeros();
+        for (j, qj) in q.iter().enumerate() {
+            if j != i {
+                let diff = qj - qi;
+                acc += diff * self.kernel_weight(kernel, &diff);
+            }
+        }
+        acc * self.inv_n
+    }
+}
+
+/// The printed law U1: `2<w,q>(q × p) + w' × q`.
+#[inline(always)]
+fn u1(w: &Vec3, w_dot: &Vec3, q: &Vec3, p: &Vec3) -> Vec3 {
+    cross(q, p) * (2.0 * dot(w, q)) + cross(w_dot, q)
+}
+
+/// `Σ_{j≠i} (R_{x_j→x_i}(p_j) - p_i)` on unit positions `x`.
+fn flocking_sphere(i: usize, x: &[Vec3], p: &[Vec3]) -> Vec3 {
+    let (xi, pi) = (x[i], p[i]);
+    let mut acc = Vec3::zeros();
+    for (j, (xj, pj)) in x.iter().zip(p).enumerate() {
+        if j != i {
+            acc += rotate_rodrigues(xj, &xi, pj) - pi;
+        }
+    }
+    acc
+}
+
+/// The mean of the vectors, summed in index order.
+pub fn mean(v: &[Vec3]) -> Vec3 {
+    let mut sum = Vec3::zeros();
+    for x in v {
+        sum += x;
+    }
+    sum / v.len() as f64
+}

@@ -1,0 +1,437 @@
+//! Scenario files (TOML, `deny_unknown_fields`) and `--set key=value` overrides, turned into a
+//! validated model, initial state and run settings in one direction.
+
+use crate::geometry::Vec3;
+use crate::init::SplitMix64;
+use crate::model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
+use crate::state::{Body, InitialMode, State, StateError};
+use crate::world::{StepConfig, World, WorldError};
+use serde::Deserialize;
+use thiserror::Error;
+
+/// A scenario as written in its TOML file. Keys use the paper's names where it has one.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    /// A short name (the file stem of the built-in ones).
+    pub name: String,
+    /// What the scenario reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// `sphere` (default) or `flat`.
+    #[serde(default = "default_model")]
+    pub model: GeometryKey,
+    /// `none`, `paper`, `exact` (sphere) or `none`, `target` (flat).
+    pub law: LawKey,
+    /// The cooperative coupling σ (κ of a kernel).
+    #[serde(default = "one")]
+    pub sigma: f64,
+    /// `mean-field` (default, O(N)), `constant` (pairwise, O(N²)) or `cucker-smale`.
+    #[serde(default = "default_kernel")]
+    pub kernel: KernelKey,
+    /// The Cucker–Smale exponent β.
+    #[serde(default)]
+    pub beta: f64,
+    /// Bonding to the target.
+    pub c_q: f64,
+    /// Velocity alignment with the target.
+    pub c_p: f64,
+    /// Flocking strength ψ (0: off).
+    #[serde(default)]
+    pub psi: f64,
+    /// Radial feedback k0 (0: off).
+    #[serde(default)]
+    pub k0: f64,
+    /// `periodic` (`a (cos t, sin t, 1)`, default), `constant` (`u`) or `external`.
+    #[serde(default = "default_target_law")]
+    pub target_law: TargetLawKey,
+    /// The amplitude of the periodic target law.
+    #[serde(default = "half")]
+    pub a: f64,
+    /// The constant target input.
+    #[serde(default)]
+    pub u: Option<[f64; 3]>,
+    /// The fixed step.
+    pub dt: f64,
+    /// The end time of a headless run.
+    pub until: f64,
+    /// The output interval of metrics and states.
+    pub every: f64,
+    /// Project onto the sphere after each step (default: plain RK4).
+    #[serde(default)]
+    pub projection: bool,
+    /// `projected` or `raw`; default `projected` for the file's data, `raw` for a states CSV.
+    #[serde(default)]
+    pub initial: Option<InitialKey>,
+    /// The window of the decay-rate fit, `[t0, t1]` (default `[0.2, 0.75] · until`).
+    #[serde(default)]
+    pub fit_window: Option<[f64; 2]>,
+    /// Explicit initial data.
+    #[serde(default)]
+    pub data: Option<Data>,
+    /// Seeded random initial data.
+    #[serde(default)]
+    pub random: Option<RandomData>,
+}
+
+/// Explicit initial data.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Data {
+    /// q_γ(0).
+    pub target_q: [f64; 3],
+    /// p_γ(0).
+    pub target_p: [f64; 3],
+    /// q_i(0).
+    pub q: Vec<[f64; 3]>,
+    /// p_i(0).
+    pub p: Vec<[f64; 3]>,
+}
+
+/// Random admissible initial data.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomData {
+    /// The number of agents.
+    pub n: usize,
+    /// The generator's seed.
+    pub seed: u64,
+    /// The scale of the tangent velocities.
+    pub spread: f64,
+}
+
+/// `model = ...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GeometryKey {
+    /// The unit sphere.
+    Sphere,
+    /// Flat R³.
+    Flat,
+}
+
+/// `law = ...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawKey {
+    /// U = 0.
+    None,
+    /// U1 as printed.
+    Paper,
+    /// U1 corrected (E1).
+    Exact,
+    /// Flat: u_i = u_γ.
+    Target,
+}
+
+/// `kernel = ...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KernelKey {
+    /// Constant σ through the mean (O(N)).
+    MeanField,
+    /// Constant σ pair by pair (O(N²)).
+    Constant,
+    /// `σ / (1 + r²)^β` pair by pair.
+    CuckerSmale,
+}
+
+/// `target_law = ...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TargetLawKey {
+    /// `a (cos t, sin t, 1)`.
+    Periodic,
+    /// The constant `u`.
+    Constant,
+    /// From commands, held over each step.
+    External,
+}
+
+/// `initial = ...`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialKey {
+    /// Normalise q, then remove p's normal part.
+    Projected,
+    /// Verbatim.
+    Raw,
+}
+
+fn default_model() -> GeometryKey {
+    GeometryKey::Sphere
+}
+fn default_kernel() -> KernelKey {
+    KernelKey::MeanField
+}
+fn default_target_law() -> TargetLawKey {
+    TargetLawKey::Periodic
+}
+fn one() -> f64 {
+    1.0
+}
+fn half() -> f64 {
+    0.5
+}
+
+/// A scenario that cannot be used; every message names the key or flag to fix.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ScenarioError {
+    /// The TOML does not parse or does not fit the schema (unknown key, wrong type).
+    #[error("{0}")]
+    Syntax(String),
+    /// A `--set` argument that is not `key=value`.
+    #[error("--set {arg}: {reason}")]
+    Override {
+        /// The argument as given.
+        arg: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A key whose value is not allowed.
+    #[error("{key}: {reason}")]
+    Invalid {
+        /// The scenario key.
+        key: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A bad model parameter.
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    /// Bad initial data.
+    #[error("initial data: {0}")]
+    State(#[from] StateError),
+    /// Bad run settings.
+    #[error(transparent)]
+    World(#[from] WorldError),
+}
+
+/// A validated scenario: everything a run needs, nothing read from raw keys afterwards.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// The file after overrides, for the record.
+    pub file: ScenarioFile,
+    /// The canonical TOML text of `file` (journals store it).
+    pub toml: String,
+    /// The validated model.
+    pub model: Model,
+    /// The initial state (treated per `initial`).
+    pub initial: State,
+    /// The step at which the run starts (non-zero when resumed from a states CSV).
+    pub start_step: u64,
+    /// Integration settings.
+    pub step: StepConfig,
+    /// The last step of a headless run.
+    pub until_step: u64,
+    /// Steps between output rows.
+    pub every_steps: u64,
+    /// The decay-fit window.
+    pub fit_window: [f64; 2],
+}
+
+/// Initial data from elsewhere (a states CSV) that replace the scenario's own.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExternalInit {
+    /// The step the data were recorded at; the run resumes there.
+    pub step: u64,
+    /// The target.
+    pub target: Body,
+    /// The agents.
+    pub agents: Vec<Body>,
+}
+
+/// Applies `key=value` overrides to a TOML table. Values are TOML expressions (`8`, `[1,0,0]`,
+/// `"exact"`); a bare word that is not one is taken as a string, so `--set law=exact` works.
+pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ScenarioError> {
+    for arg in overrides {
+        let bad = |reason: &str| ScenarioError::Override { arg: arg.clone(), reason: reason.to_string() };
+        let (key, value) = arg.split_once('=').ok_or_else(|| bad("expected key=value"))?;
+        let key = key.trim();
+        if key.is_empty() || key.split('.').any(|k| k.trim().is_empty()) {
+            return Err(bad("the key is empty"));
+        }
+        let value = value.trim();
+        let parsed = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+            Ok(mut t) => t.remove("v").expect("the key just parsed"),
+            Err(_) => toml::Value::String(value.to_string()),
+        };
+        let mut node = &mut *table;
+        let mut parts = key.split('.').map(str::trim).peekable();
+        while let Some(part) = parts.next() {
+            if parts.peek().is_none() {
+                node.insert(part.to_string(), parsed.clone());
+                break;
+            }
+            let entry = node.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            node = entry.as_table_mut().ok_or_else(|| bad(&format!("`{part}` is not a table")))?;
+        }
+    }
+    Ok(())
+}
+
+impl Scenario {
+    /// Parses a scenario, applies `--set` overrides, and validates everything.
+    pub fn parse(text: &str, overrides: &[String], init: Option<ExternalInit>) -> Result<Self, ScenarioError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| ScenarioError::Syntax(e.to_string()))?;
+        apply_overrides(&mut table, overrides)?;
+        // Re-parse the canonical text (not the table) so schema errors point at a line and key.
+        let toml = toml::to_string(&table).map_err(|e| ScenarioError::Syntax(e.to_string()))?;
+        let file: ScenarioFile = toml::from_str(&toml).map_err(|e| ScenarioError::Syntax(e.to_string()))?;
+        Self::from_file(file, toml, init)
+    }
+
+    fn from_file(file: ScenarioFile, toml: String, init: Option<ExternalInit>) -> Result<Self, ScenarioError> {
+        let dt = file.dt;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(ScenarioError::Invalid { key: "dt", reason: format!("must be a finite number > 0, got {dt}") });
+        }
+        let until_step = steps_of("until", file.until, dt, true)?;
+        let every_steps = steps_of("every", file.every, dt, false)?;
+
+        let (mode, start_step, target, agents) = match init {
+            Some(ext) => {
+                let mode = file.initial.unwrap_or(InitialKey::Raw);
+                (mode, ext.step, ext.target, ext.agents)
+            }
+            None => {
+                let (target, agents) = scenario_data(&file)?;
+                (file.initial.unwrap_or(InitialKey::Projected), 0, target, agents)
+            }
+        };
+        let mode = match mode {
+            InitialKey::Projected => InitialMode::Projected,
+            InitialKey::Raw => InitialMode::Raw,
+        };
+        let (q, p) = agents.iter().map(|b| (b.q, b.p)).unzip();
+        let initial = State::new(target, q, p, mode)?;
+
+        let model = Model::new(model_spec(&file, initial.n())?)?;
+        let step = StepConfig { dt, projection: file.projection };
+        let fit_window = file.fit_window.unwrap_or([0.2 * file.until, 0.75 * file.until]);
+        if !(fit_window[0].is_finite() && fit_window[1].is_finite() && fit_window[0] < fit_window[1]) {
+            return Err(ScenarioError::Invalid {
+                key: "fit_window",
+                reason: format!("must be [t0, t1] with t0 < t1, got {fit_window:?}"),
+            });
+        }
+        let scenario = Scenario { file, toml, model, initial, start_step, step, until_step, every_steps, fit_window };
+        // Check the run settings against the model once, here, rather than at first use.
+        scenario.world()?;
+        Ok(scenario)
+    }
+
+    /// A fresh world at the scenario's start.
+    pub fn world(&self) -> Result<World, WorldError> {
+        World::at_step(self.model.clone(), self.initial.clone(), self.step, self.start_step)
+    }
+}
+
+/// `value / dt` as a whole number of steps, or an error naming `key`.
+fn steps_of(key: &'static str, value: f64, dt: f64, zero_ok: bool) -> Result<u64, ScenarioError> {
+    let bad = |reason: String| ScenarioError::Invalid { key, reason };
+    if !value.is_finite() || value < 0.0 || (!zero_ok && value == 0.0) {
+        return Err(bad(format!("must be a finite number {} 0, got {value}", if zero_ok { "≥" } else { ">" })));
+    }
+    let steps = (value / dt).round();
+    if (steps * dt - value).abs() > 1e-9 * value.max(dt) {
+        return Err(bad(format!("{value} is not a whole number of steps of dt = {dt}")));
+    }
+    Ok(steps as u64)
+}
+
+fn scenario_data(file: &ScenarioFile) -> Result<(Body, Vec<Body>), ScenarioError> {
+    let v = |a: &[f64; 3]| Vec3::new(a[0], a[1], a[2]);
+    match (&file.data, &file.random) {
+        (Some(_), Some(_)) => Err(ScenarioError::Invalid {
+            key: "data",
+            reason: "give either [data] or [random] initial data, not both".into(),
+        }),
+        (None, None) => {
+            Err(ScenarioError::Invalid { key: "data", reason: "the scenario needs [data] or [random] initial data".into() })
+        }
+        (Some(d), None) => {
+            if d.q.len() != d.p.len() {
+                return Err(ScenarioError::Invalid {
+                    key: "data.p",
+                    reason: format!("has {} velocities for {} positions in data.q", d.p.len(), d.q.len()),
+                });
+            }
+            let agents = d.q.iter().zip(&d.p).map(|(q, p)| Body { q: v(q), p: v(p) }).collect();
+            Ok((Body { q: v(&d.target_q), p: v(&d.target_p) }, agents))
+        }
+        (None, Some(r)) => {
+            if r.n == 0 {
+                return Err(ScenarioError::Invalid { key: "random.n", reason: "must be at least 1".into() });
+            }
+            if !(r.spread.is_finite() && r.spread >= 0.0) {
+                return Err(ScenarioError::Invalid {
+                    key: "random.spread",
+                    reason: format!("must be a finite number ≥ 0, got {}", r.spread),
+                });
+            }
+            let mut rng = SplitMix64::new(r.seed);
+            let target = rng.body(r.spread);
+            let agents = (0..r.n).map(|_| rng.body(r.spread)).collect();
+            Ok((target, agents))
+        }
+    }
+}
+
+fn model_spec(file: &ScenarioFile, n: usize) -> Result<ModelSpec, ScenarioError> {
+    let cooperation = match file.kernel {
+        KernelKey::MeanField => Cooperation::MeanField,
+        KernelKey::Constant => Cooperation::Pairwise(Kernel::Constant),
+        KernelKey::CuckerSmale => Cooperation::Pairwise(Kernel::CuckerSmale { beta: file.beta }),
+    };
+    let target_law = match file.target_law {
+        TargetLawKey::Periodic => TargetLaw::Periodic { a: file.a },
+        TargetLawKey::Constant => {
+            let u = file.u.ok_or(ScenarioError::Invalid {
+                key: "u",
+                reason: "target_law = \"constant\" needs u = [ux, uy, uz]".into(),
+            })?;
+            TargetLaw::Constant(Vec3::new(u[0], u[1], u[2]))
+        }
+        TargetLawKey::External => TargetLaw::External,
+    };
+    Ok(ModelSpec {
+        geometry: match file.model {
+            GeometryKey::Sphere => Geometry::Sphere,
+            GeometryKey::Flat => Geometry::Flat,
+        },
+        n,
+        sigma: file.sigma,
+        cooperation,
+        c_q: file.c_q,
+        c_p: file.c_p,
+        psi: file.psi,
+        k0: file.k0,
+        law: match file.law {
+            LawKey::None => ControlLaw::None,
+            LawKey::Paper => ControlLaw::Paper,
+            LawKey::Exact => ControlLaw::Exact,
+            LawKey::Target => ControlLaw::MatchTarget,
+        },
+        target_law,
+    })
+}
+
+/// The built-in scenarios (the files of `scenarios/`, compiled in so a name works anywhere).
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("paper-complete", include_str!("../../scenarios/paper-complete.toml")),
+    ("paper-complete-exact", include_str!("../../scenarios/paper-complete-exact.toml")),
+    ("paper-practical", include_str!("../../scenarios/paper-practical.toml")),
+    ("paper-no-alignment", include_str!("../../scenarios/paper-no-alignment.toml")),
+    ("paper-no-alignment-feedback", include_str!("../../scenarios/paper-no-alignment-feedback.toml")),
+    ("paper-flocking-complete", include_str!("../../scenarios/paper-flocking-complete.toml")),
+    ("paper-flocking-practical", include_str!("../../scenarios/paper-flocking-practical.toml")),
+    ("flat-complete", include_str!("../../scenarios/flat-complete.toml")),
+    ("flat-practical", include_str!("../../scenarios/flat-practical.toml")),
+    ("large-random", include_str!("../../scenarios/large-random.toml")),
+];
+
+/// The text of a built-in scenario.
+pub fn builtin(name: &str) -> Option<&'static str> {
+    BUILTIN.iter().find(|(n, _)| *n == name).map(|(_, text)| *text)
+}

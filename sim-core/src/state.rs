@@ -1,0 +1,181 @@
+//! The state of a run: the target and the agents (SoA), plus the moving frame of Section 5.1 that
+//! is integrated alongside as a diagnostic. Scratch memory lives elsewhere ([`crate::Rk4`]).
+
+use crate::geometry::{dot, project_pair, Vec3};
+use thiserror::Error;
+
+/// Position and velocity of one body.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Body {
+    /// Position q.
+    pub q: Vec3,
+    /// Velocity p.
+    pub p: Vec3,
+}
+
+/// Everything RK4 integrates. The same type holds a derivative `dy` in the integrator's buffers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct State {
+    /// The target (γ-agent).
+    pub target: Body,
+    /// Agent positions q_i.
+    pub q: Vec<Vec3>,
+    /// Agent velocities p_i.
+    pub p: Vec<Vec3>,
+    /// The columns of the moving frame S (`S' = W S`, `S(0) = I`); a diagnostic only.
+    pub frame: [Vec3; 3],
+    /// `∫ 2 c_p E_k dt`, the energy dissipated by velocity alignment; a diagnostic only.
+    pub dissipated: f64,
+    /// The target's position in the moving frame, `x_γ = q_γ(0)`. Not integrated.
+    pub anchor: Vec3,
+}
+
+/// How initial data are put on the tangent bundle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InitialMode {
+    /// `q ← q/|q|`, then `p ← p - <p,q> q`, for the target and every agent (MODEL.md §5).
+    Projected,
+    /// Verbatim.
+    Raw,
+}
+
+/// Initial data that cannot be used.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum StateError {
+    /// No agents.
+    #[error("the initial data has no agents")]
+    NoAgents,
+    /// Positions and velocities of different counts.
+    #[error("{positions} agent positions but {velocities} velocities: give one p per q")]
+    LengthMismatch {
+        /// The number of positions.
+        positions: usize,
+        /// The number of velocities.
+        velocities: usize,
+    },
+    /// A NaN or infinite component.
+    #[error("{body} {field} has a non-finite component")]
+    NonFinite {
+        /// `target` or `agent <i>`.
+        body: String,
+        /// `q` or `p`.
+        field: &'static str,
+    },
+    /// A zero position, which has no direction on the sphere.
+    #[error("{body} q is the zero vector (a position must have a direction)")]
+    ZeroPosition {
+        /// `target` or `agent <i>`.
+        body: String,
+    },
+}
+
+impl State {
+    /// A state from initial data, validated and treated according to `mode`.
+    pub fn new(target: Body, q: Vec<Vec3>, p: Vec<Vec3>, mode: InitialMode) -> Result<Self, StateError> {
+        if q.is_empty() {
+            return Err(StateError::NoAgents);
+        }
+        if q.len() != p.len() {
+            return Err(StateError::LengthMismatch { positions: q.len(), velocities: p.len() });
+        }
+        let mut state = State {
+            target,
+            q,
+            p,
+            frame: [Vec3::x(), Vec3::y(), Vec3::z()],
+            dissipated: 0.0,
+            anchor: Vec3::zeros(),
+        };
+        // Projection divides by |q|, so it needs a direction; the sphere model needs one anyway
+        // and checks it in `World::new`.
+        let projected = mode == InitialMode::Projected;
+        state.for_each_body(|name, body_q, body_p| check_body(name, body_q, body_p, projected))?;
+        if projected {
+            project_pair(&mut state.target.q, &mut state.target.p);
+            for (q, p) in state.q.iter_mut().zip(state.p.iter_mut()) {
+                project_pair(q, p);
+            }
+        }
+        state.anchor = state.target.q;
+        Ok(state)
+    }
+
+    /// A zeroed buffer of the same shape (for derivatives and RK4 stages).
+    pub fn zeros_like(n: usize) -> Self {
+        State {
+            target: Body::default(),
+            q: vec![Vec3::zeros(); n],
+            p: vec![Vec3::zeros(); n],
+            frame: [Vec3::zeros(); 3],
+            dissipated: 0.0,
+            anchor: Vec3::zeros(),
+        }
+    }
+
+    /// The number of agents.
+    pub fn n(&self) -> usize {
+        self.q.len()
+    }
+
+    /// `Sᵀ x`.
+    #[inline(always)]
+    pub fn frame_transpose_mul(&self, x: &Vec3) -> Vec3 {
+        Vec3::new(dot(&self.frame[0], x), dot(&self.frame[1], x), dot(&self.frame[2], x))
+    }
+
+    /// Projects the target and every agent back onto the sphere (the integrator's option).
+    pub fn project(&mut self) {
+        project_pair(&mut self.target.q, &mut self.target.p);
+        for (q, p) in self.q.iter_mut().zip(self.p.iter_mut()) {
+            project_pair(q, p);
+        }
+    }
+
+    /// Whether every component of the motion is finite.
+    pub fn is_finite(&self) -> bool {
+        let ok = |v: &Vec3| v.iter().all(|x| x.is_finite());
+        ok(&self.target.q) && ok(&self.target.p) && self.q.iter().all(ok) && self.p.iter().all(ok)
+    }
+
+    /// The first body whose position is the zero vector, if any.
+    pub fn check_directions(&self) -> Result<(), StateError> {
+        self.for_each_body(|name, q, p| check_body(name, q, p, true))
+    }
+
+    /// Visits the target, then every agent in index order, stopping at the first error.
+    fn for_each_body<E>(&self, mut f: impl FnMut(&dyn Fn() -> String, &Vec3, &Vec3) -> Result<(), E>) -> Result<(), E> {
+        f(&|| "target".to_string(), &self.target.q, &self.target.p)?;
+        for (i, (q, p)) in self.q.iter().zip(&self.p).enumerate() {
+            f(&|| format!("agent {i}"), q, p)?;
+        }
+        Ok(())
+    }
+
+    /// Feeds the exact bits of the motion (target, then agents q and p) to `sink`, in a fixed order.
+    pub fn for_each_bit_word(&self, mut sink: impl FnMut(u64)) {
+        let mut put = |v: &Vec3| {
+            sink(v.x.to_bits());
+            sink(v.y.to_bits());
+            sink(v.z.to_bits());
+        };
+        put(&self.target.q);
+        put(&self.target.p);
+        for (q, p) in self.q.iter().zip(&self.p) {
+            put(q);
+            put(p);
+        }
+    }
+}
+
+fn check_body(name: &dyn Fn() -> String, q: &Vec3, p: &Vec3, need_direction: bool) -> Result<(), StateError> {
+    if !q.iter().all(|x| x.is_finite()) {
+        return Err(StateError::NonFinite { body: name(), field: "q" });
+    }
+    if !p.iter().all(|x| x.is_finite()) {
+        return Err(StateError::NonFinite { body: name(), field: "p" });
+    }
+    if need_direction && dot(q, q) == 0.0 {
+        return Err(StateError::ZeroPosition { body: name() });
+    }
+    Ok(())
+}

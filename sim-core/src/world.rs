@@ -1,0 +1,155 @@
+//! A run: validated model, state, integer step counter and the RK4 buffers.
+
+use crate::geometry::Vec3;
+use crate::integrator::{Input, Rk4};
+use crate::model::{Geometry, Model, TargetLaw};
+use crate::state::{State, StateError};
+use thiserror::Error;
+
+/// How the run is integrated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepConfig {
+    /// The fixed step dt > 0.
+    pub dt: f64,
+    /// Project every body back onto the sphere after each step (sphere model only). Off by
+    /// default: plain RK4 is what the paper used.
+    pub projection: bool,
+}
+
+/// A run that cannot be set up.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum WorldError {
+    /// dt ≤ 0 or not finite.
+    #[error("dt must be a finite number > 0, got {dt}")]
+    InvalidTimeStep {
+        /// The offending value.
+        dt: f64,
+    },
+    /// The state has a different number of agents than the model.
+    #[error("the initial data has {state} agents but the model has n = {model}")]
+    AgentCount {
+        /// Agents in the state.
+        state: usize,
+        /// N of the model.
+        model: usize,
+    },
+    /// Bad initial data.
+    #[error(transparent)]
+    State(#[from] StateError),
+    /// Projection was asked for on the flat model.
+    #[error("projection applies only to model = \"sphere\"")]
+    ProjectionOnFlat,
+}
+
+/// The simulation: `t = step · dt`, never accumulated.
+#[derive(Debug, Clone)]
+pub struct World {
+    model: Model,
+    state: State,
+    step: u64,
+    config: StepConfig,
+    held: Vec3,
+    rk4: Rk4,
+}
+
+impl World {
+    /// A run starting at step 0.
+    pub fn new(model: Model, state: State, config: StepConfig) -> Result<Self, WorldError> {
+        Self::at_step(model, state, config, 0)
+    }
+
+    /// A run resuming at `step` (t = step · dt), e.g. from a recorded state.
+    pub fn at_step(model: Model, state: State, config: StepConfig, step: u64) -> Result<Self, WorldError> {
+        if !(config.dt.is_finite() && config.dt > 0.0) {
+            return Err(WorldError::InvalidTimeStep { dt: config.dt });
+        }
+        if state.n() != model.n() {
+            return Err(WorldError::AgentCount { state: state.n(), model: model.n() });
+        }
+        if model.spec().geometry == Geometry::Sphere {
+            state.check_directions()?;
+        } else if config.projection {
+            return Err(WorldError::ProjectionOnFlat);
+        }
+        let rk4 = Rk4::new(model.n());
+        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4 })
+    }
+
+    /// Advances one step. Cannot fail: non-finite values or drift show up in the diagnostics.
+    pub fn step(&mut self) {
+        let law = &self.model.spec().target_law;
+        let input = match law {
+            TargetLaw::External => Input::Held(self.held),
+            _ => Input::Law(law),
+        };
+        self.rk4.step(&self.model, input, self.time(), self.config.dt, &mut self.state);
+        if self.config.projection {
+            self.state.project();
+        }
+        self.step += 1;
+    }
+
+    /// Advances `n` steps.
+    pub fn step_n(&mut self, n: u64) {
+        for _ in 0..n {
+            self.step();
+        }
+    }
+
+    /// Sets the external `u_γ` held over the following steps (used with [`TargetLaw::External`]).
+    /// The caller validates it (finite, bounded).
+    pub fn hold_input(&mut self, u: Vec3) {
+        self.held = u;
+    }
+
+    /// The external input in force.
+    pub fn held_input(&self) -> Vec3 {
+        self.held
+    }
+
+    /// The step counter.
+    pub fn step_index(&self) -> u64 {
+        self.step
+    }
+
+    /// `t = step · dt`.
+    pub fn time(&self) -> f64 {
+        self.step as f64 * self.config.dt
+    }
+
+    /// The fixed step.
+    pub fn dt(&self) -> f64 {
+        self.config.dt
+    }
+
+    /// The integration settings.
+    pub fn config(&self) -> StepConfig {
+        self.config
+    }
+
+    /// The current state.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Replaces the state and the step counter (restore from a saved run).
+    pub fn restore(&mut self, state: State, step: u64, held: Vec3) -> Result<(), WorldError> {
+        if state.n() != self.model.n() {
+            return Err(WorldError::AgentCount { state: state.n(), model: self.model.n() });
+        }
+        self.state = state;
+        self.step = step;
+        self.held = held;
+        Ok(())
+    }
+
+    /// FNV-1a over the exact bits of the motion (target, agents), a determinism fingerprint.
+    pub fn state_hash(&self) -> u64 {
+        crate::diagnostics::state_hash(&self.state)
+    }
+}

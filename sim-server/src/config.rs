@@ -1,0 +1,68 @@
+//! From command-line flags to a validated [`Scenario`], in one direction.
+
+use anyhow::{bail, Context, Result};
+use sim_core::scenario::{self, ExternalInit};
+use sim_core::{states_csv, Scenario};
+use std::path::{Path, PathBuf};
+
+/// Where the scenario comes from and what overrides it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScenarioArgs {
+    /// A built-in scenario name (see `sim-server list`) or a path to a TOML file.
+    #[arg(long, value_name = "NAME|PATH")]
+    pub scenario: String,
+    /// Override a scenario key, validated like the file (e.g. `--set c_p=8`, `--set law=exact`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The fixed step (same as `--set dt=DT`).
+    #[arg(long, value_name = "DT")]
+    pub dt: Option<f64>,
+    /// The end time (same as `--set until=T`).
+    #[arg(long, value_name = "T")]
+    pub until: Option<f64>,
+    /// Initial data from a states CSV (its first step, or `--init-step`); the run resumes there.
+    #[arg(long, value_name = "FILE.csv")]
+    pub init: Option<PathBuf>,
+    /// The step of `--init` to start from (default: the first step in the file).
+    #[arg(long, value_name = "STEP", requires = "init")]
+    pub init_step: Option<u64>,
+}
+
+impl ScenarioArgs {
+    /// Reads, overrides and validates the scenario; `extra` are further `key=value` overrides.
+    pub fn load(&self, extra: &[String]) -> Result<Scenario> {
+        let text = scenario_text(&self.scenario)?;
+        let mut overrides = self.set.clone();
+        if let Some(dt) = self.dt {
+            overrides.push(format!("dt={dt:?}"));
+        }
+        if let Some(until) = self.until {
+            overrides.push(format!("until={until:?}"));
+        }
+        overrides.extend_from_slice(extra);
+        let init = match &self.init {
+            Some(path) => Some(read_init(path, self.init_step)?),
+            None => None,
+        };
+        Scenario::parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))
+    }
+}
+
+/// The TOML text of a built-in name or a file path.
+pub fn scenario_text(name_or_path: &str) -> Result<String> {
+    if let Some(text) = scenario::builtin(name_or_path) {
+        return Ok(text.to_string());
+    }
+    let path = Path::new(name_or_path);
+    if path.extension().is_some_and(|e| e == "toml") || path.exists() {
+        return std::fs::read_to_string(path).with_context(|| format!("--scenario: cannot read {}", path.display()));
+    }
+    let names: Vec<&str> = scenario::BUILTIN.iter().map(|(n, _)| *n).collect();
+    bail!("--scenario: `{name_or_path}` is neither a built-in scenario ({}) nor a .toml file", names.join(", "))
+}
+
+fn read_init(path: &Path, step: Option<u64>) -> Result<ExternalInit> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("--init: cannot read {}", path.display()))?;
+    let rec = states_csv::read_step(&text, step).with_context(|| format!("--init {}", path.display()))?;
+    Ok(ExternalInit { step: rec.step, target: rec.target, agents: rec.agents })
+}

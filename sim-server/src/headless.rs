@@ -1,0 +1,195 @@
+//! `sim-server run`: integrate a scenario without IPC, write metrics and states CSVs, and print a
+//! summary of the measured decay against the theory.
+
+use crate::config::ScenarioArgs;
+use crate::progress::Progress;
+use anyhow::{bail, Context, Result};
+use sim_core::states_csv::{self, Exact};
+use sim_core::{fit_decay_rate, Metrics, Prediction, World};
+use std::fmt::Write as _;
+use std::io::Write;
+use std::path::PathBuf;
+
+/// Flags of `sim-server run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Write metrics (`step,t,d,d_p,energy,norm_drift,tangent_drift,...`) to this CSV.
+    #[arg(long, value_name = "FILE.csv")]
+    metrics: Option<PathBuf>,
+    /// Write states (`step,t,body,qx,qy,qz,px,py,pz`, exact round-trip f64) to this CSV.
+    #[arg(long, value_name = "FILE.csv")]
+    states: Option<PathBuf>,
+    /// The output interval (same as `--set every=DT_OUT`).
+    #[arg(long, value_name = "DT_OUT")]
+    every: Option<f64>,
+    /// Never draw a progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// The header of the metrics CSV.
+pub fn metrics_header() -> String {
+    let mut h = String::from("step,t");
+    for c in Metrics::COLUMNS {
+        h.push(',');
+        h.push_str(c);
+    }
+    h
+}
+
+fn metrics_row(out: &mut String, step: u64, t: f64, m: &Metrics) {
+    let _ = write!(out, "{step},{}", Exact(t));
+    for v in m.values() {
+        let _ = write!(out, ",{}", Exact(v));
+    }
+    out.push('\n');
+}
+
+struct Sink {
+    file: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+    buf: String,
+}
+
+impl Sink {
+    fn create(path: &PathBuf, header: &str, flag: &str) -> Result<Self> {
+        let file = std::fs::File::create(path).with_context(|| format!("{flag}: cannot create {}", path.display()))?;
+        let mut sink = Sink { file: std::io::BufWriter::new(file), path: path.clone(), buf: String::new() };
+        sink.buf.push_str(header);
+        sink.buf.push('\n');
+        Ok(sink)
+    }
+
+    fn flush_buf(&mut self) -> Result<()> {
+        self.file.write_all(self.buf.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
+        self.buf.clear();
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<()> {
+        self.flush_buf()?;
+        self.file.flush().with_context(|| format!("writing {}", self.path.display()))
+    }
+}
+
+/// Runs the scenario to `until` and prints the summary.
+pub fn run(args: &RunArgs) -> Result<()> {
+    let extra: Vec<String> = args.every.iter().map(|e| format!("every={e:?}")).collect();
+    let sc = args.scenario.load(&extra)?;
+    let mut world = sc.world()?;
+    let start = world.step_index();
+    if sc.until_step < start {
+        bail!("--until: the run resumes at step {start} (t = {}), after the end time", world.time());
+    }
+    let mut metrics = args.metrics.as_ref().map(|p| Sink::create(p, &metrics_header(), "--metrics")).transpose()?;
+    let mut states =
+        args.states.as_ref().map(|p| Sink::create(p, states_csv::HEADER, "--states")).transpose()?;
+
+    let spec = world.model().spec().clone();
+    let initial = Metrics::of(&spec, world.state());
+    let prediction = Prediction::new(&spec, initial.energy);
+    let mut samples: Vec<(f64, f64)> = Vec::new();
+    let mut progress = Progress::new(sc.until_step - start, args.quiet);
+
+    let mut record = |world: &World, samples: &mut Vec<(f64, f64)>| -> Result<Metrics> {
+        let (step, t) = (world.step_index(), world.time());
+        let m = Metrics::of(&spec, world.state());
+        samples.push((t, m.d));
+        if let Some(sink) = metrics.as_mut() {
+            metrics_row(&mut sink.buf, step, t, &m);
+            if sink.buf.len() > 1 << 16 {
+                sink.flush_buf()?;
+            }
+        }
+        if let Some(sink) = states.as_mut() {
+            states_csv::write_rows(&mut sink.buf, step, t, world.state());
+            if sink.buf.len() > 1 << 16 {
+                sink.flush_buf()?;
+            }
+        }
+        Ok(m)
+    };
+
+    let mut last = record(&world, &mut samples)?;
+    while world.step_index() < sc.until_step {
+        // Step to the next multiple of `every` (absolute, so resumed runs share the grid).
+        let next = ((world.step_index() / sc.every_steps) + 1) * sc.every_steps;
+        let target = next.min(sc.until_step);
+        world.step_n(target - world.step_index());
+        last = record(&world, &mut samples)?;
+        progress.update(world.step_index() - start);
+    }
+    progress.finish();
+    if let Some(sink) = metrics {
+        sink.finish()?;
+    }
+    if let Some(sink) = states {
+        sink.finish()?;
+    }
+
+    let [t0, t1] = sc.fit_window;
+    let fit = fit_decay_rate(samples.iter().copied(), t0, t1);
+    print!("{}", summary(&sc, &world, &initial, &last, &prediction, fit));
+    Ok(())
+}
+
+fn summary(
+    sc: &sim_core::Scenario,
+    world: &World,
+    initial: &Metrics,
+    last: &Metrics,
+    p: &Prediction,
+    fit: Option<sim_core::DecayFit>,
+) -> String {
+    let spec = world.model().spec();
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "scenario        {} (model {}, law {}, N = {}, dt = {}, {})",
+        sc.file.name,
+        spec.geometry.name(),
+        spec.law.name(),
+        spec.n,
+        world.dt(),
+        if world.config().projection { "RK4 + projection" } else { "plain RK4" }
+    );
+    let _ = writeln!(s, "steps           {} (t = {})", world.step_index(), world.time());
+    let _ = writeln!(s, "final d         {:.6e}", last.d);
+    let _ = writeln!(s, "final d_p       {:.6e}", last.d_p);
+    match fit {
+        Some(f) => {
+            let _ = writeln!(
+                s,
+                "decay rate      {:.6} fitted (log d on t in [{}, {}], {} samples)",
+                f.rate, f.t0, f.t1, f.samples
+            );
+        }
+        None => {
+            let _ = writeln!(s, "decay rate      no fit: fewer than two samples in t in {:?}", sc.fit_window);
+        }
+    }
+    let _ = writeln!(s, "predicted rate  {:.6} (mu/2, mu = -max Re eig M = {:.6})", p.distance_rate, p.mu);
+    if let Some(f) = fit {
+        let _ = writeln!(s, "ratio           {:.4} (fitted / predicted)", f.rate / p.distance_rate);
+    }
+    let _ = writeln!(
+        s,
+        "theorem 1       {} (c_q > sigma: {}; 2E(0) = {:.6} vs sigma (1 + c_q/sigma)^2 = {:.6})",
+        if p.theorem1_holds { "condition holds" } else { "condition fails" },
+        spec.c_q > spec.sigma,
+        p.theorem1_lhs,
+        p.theorem1_rhs
+    );
+    let _ = writeln!(s, "theorem 2       D = {:.6}; practical bound 2/sqrt(c_p) = {:.6}", p.theorem2_d, p.practical_bound);
+    let _ = writeln!(
+        s,
+        "energy          E(0) = {:.9}, E + dissipated: {:.9} (change {:.3e})",
+        initial.energy,
+        last.energy + last.dissipated,
+        last.energy + last.dissipated - initial.energy - initial.dissipated
+    );
+    let _ = writeln!(s, "drift           |q|-1: {:.3e} agents, {:.3e} target", last.norm_drift, last.target_norm_drift);
+    s
+}

@@ -1,0 +1,51 @@
+//! `sim-server`: headless runs of the paper's scenarios (and, later, the simulation service).
+#![allow(clippy::print_stdout, reason = "a command-line program prints its results")]
+
+mod config;
+mod headless;
+mod progress;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// The spheretrack simulation server.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Integrate a scenario headless (no IPC) and print the measured and predicted decay.
+    Run(headless::RunArgs),
+    /// List the built-in scenarios.
+    List,
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run(args) => headless::run(&args)?,
+        Command::List => {
+            for (name, text) in sim_core::scenario::BUILTIN {
+                let description = sim_core::Scenario::parse(text, &[], None)
+                    .map(|s| s.file.description)
+                    .unwrap_or_else(|e| format!("(invalid: {e})"));
+                println!("{name:30} {description}");
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
