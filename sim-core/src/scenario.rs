@@ -273,11 +273,17 @@ pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<
 impl Scenario {
     /// Parses a scenario, applies `--set` overrides, and validates everything.
     pub fn parse(text: &str, overrides: &[String], init: Option<ExternalInit>) -> Result<Self, ScenarioError> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| ScenarioError::Syntax(e.to_string()))?;
+        let syntax = |e: toml::de::Error| ScenarioError::Syntax(e.to_string());
+        let mut table: toml::Table = toml::from_str(text).map_err(syntax)?;
         apply_overrides(&mut table, overrides)?;
-        // Re-parse the canonical text (not the table) so schema errors point at a line and key.
         let toml = toml::to_string(&table).map_err(|e| ScenarioError::Syntax(e.to_string()))?;
-        let file: ScenarioFile = toml::from_str(&toml).map_err(|e| ScenarioError::Syntax(e.to_string()))?;
+        // Schema errors point at a line and key: of the file as written when nothing was
+        // overridden, else of the overridden text (which the message then shows).
+        let file: ScenarioFile = if overrides.is_empty() {
+            toml::from_str(text).map_err(syntax)?
+        } else {
+            toml::from_str(&toml).map_err(|e| ScenarioError::Syntax(format!("after --set: {e}")))?
+        };
         Self::from_file(file, toml, init)
     }
 
@@ -347,9 +353,10 @@ fn scenario_data(file: &ScenarioFile) -> Result<(Body, Vec<Body>), ScenarioError
             key: "data",
             reason: "give either [data] or [random] initial data, not both".into(),
         }),
-        (None, None) => {
-            Err(ScenarioError::Invalid { key: "data", reason: "the scenario needs [data] or [random] initial data".into() })
-        }
+        (None, None) => Err(ScenarioError::Invalid {
+            key: "data",
+            reason: "the scenario needs [data] or [random] initial data".into(),
+        }),
         (Some(d), None) => {
             if d.q.len() != d.p.len() {
                 return Err(ScenarioError::Invalid {

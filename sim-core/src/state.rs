@@ -78,14 +78,8 @@ impl State {
         if q.len() != p.len() {
             return Err(StateError::LengthMismatch { positions: q.len(), velocities: p.len() });
         }
-        let mut state = State {
-            target,
-            q,
-            p,
-            frame: [Vec3::x(), Vec3::y(), Vec3::z()],
-            dissipated: 0.0,
-            anchor: Vec3::zeros(),
-        };
+        let mut state =
+            State { target, q, p, frame: [Vec3::x(), Vec3::y(), Vec3::z()], dissipated: 0.0, anchor: Vec3::zeros() };
         // Projection divides by |q|, so it needs a direction; the sphere model needs one anyway
         // and checks it in `World::new`.
         let projected = mode == InitialMode::Projected;

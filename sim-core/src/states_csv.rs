@@ -60,17 +60,8 @@ impl std::fmt::Display for Exact {
 pub fn write_rows(out: &mut String, step: u64, t: f64, state: &State) {
     let mut row = |body: &dyn std::fmt::Display, q: &Vec3, p: &Vec3| {
         let e = Exact;
-        let _ = writeln!(
-            out,
-            "{step},{},{body},{},{},{},{},{},{}",
-            e(t),
-            e(q.x),
-            e(q.y),
-            e(q.z),
-            e(p.x),
-            e(p.y),
-            e(p.z)
-        );
+        let _ =
+            writeln!(out, "{step},{},{body},{},{},{},{},{},{}", e(t), e(q.x), e(q.y), e(q.z), e(p.x), e(p.y), e(p.z));
     };
     row(&"target", &state.target.q, &state.target.p);
     for (i, (q, p)) in state.q.iter().zip(&state.p).enumerate() {

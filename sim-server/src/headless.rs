@@ -84,8 +84,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         bail!("--until: the run resumes at step {start} (t = {}), after the end time", world.time());
     }
     let mut metrics = args.metrics.as_ref().map(|p| Sink::create(p, &metrics_header(), "--metrics")).transpose()?;
-    let mut states =
-        args.states.as_ref().map(|p| Sink::create(p, states_csv::HEADER, "--states")).transpose()?;
+    let mut states = args.states.as_ref().map(|p| Sink::create(p, states_csv::HEADER, "--states")).transpose()?;
 
     let spec = world.model().spec().clone();
     let initial = Metrics::of(&spec, world.state());
@@ -182,7 +181,8 @@ fn summary(
         p.theorem1_lhs,
         p.theorem1_rhs
     );
-    let _ = writeln!(s, "theorem 2       D = {:.6}; practical bound 2/sqrt(c_p) = {:.6}", p.theorem2_d, p.practical_bound);
+    let _ =
+        writeln!(s, "theorem 2       D = {:.6}; practical bound 2/sqrt(c_p) = {:.6}", p.theorem2_d, p.practical_bound);
     let _ = writeln!(
         s,
         "energy          E(0) = {:.9}, E + dissipated: {:.9} (change {:.3e})",

@@ -1,0 +1,4 @@
+//! End-to-end tests: the binaries run as processes, as a user runs them.
+
+// `sim-server run`: headless runs, their files and their errors.
+mod headless;
