@@ -130,7 +130,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
     let [t0, t1] = sc.fit_window;
     let fit = fit_decay_rate(samples.iter().copied(), t0, t1);
-    print!("{}", summary(&sc, &world, &initial, &last, &prediction, fit));
+    let sup_d = samples.iter().filter(|(t, _)| *t >= t0 && *t <= t1).map(|(_, d)| *d).fold(0.0, f64::max);
+    print!("{}", summary(&sc, &world, &initial, &last, &prediction, fit, sup_d));
     Ok(())
 }
 
@@ -141,6 +142,7 @@ fn summary(
     last: &Metrics,
     p: &Prediction,
     fit: Option<sim_core::DecayFit>,
+    sup_d: f64,
 ) -> String {
     let spec = world.model().spec();
     let mut s = String::new();
@@ -170,9 +172,24 @@ fn summary(
         }
     }
     let _ = writeln!(s, "predicted rate  {:.6} (mu/2, mu = -max Re eig M = {:.6})", p.distance_rate, p.mu);
-    if let Some(f) = fit {
-        let _ = writeln!(s, "ratio           {:.4} (fitted / predicted)", f.rate / p.distance_rate);
+    // The rate prediction is Theorem 1's; without an acceleration-aware law (U = 0) the theory
+    // predicts a practical bound instead, so a ratio would mean nothing.
+    match fit {
+        Some(f) if spec.law != sim_core::ControlLaw::None => {
+            let _ = writeln!(s, "ratio           {:.4} (fitted / predicted)", f.rate / p.distance_rate);
+        }
+        _ => {}
     }
+    let _ =
+        writeln!(s, "sup d           {:.6e} on t in [{t0}, {t1}]", sup_d, t0 = sc.fit_window[0], t1 = sc.fit_window[1]);
+    let eig = |ev: &[(f64, f64)]| {
+        ev.iter()
+            .map(|(re, im)| if *im == 0.0 { format!("{re:.4}") } else { format!("{re:.4}{im:+.4}i") })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let _ = writeln!(s, "eigenvalues M   {}", eig(&p.eigenvalues_m));
+    let _ = writeln!(s, "eigenvalues M_inf {}", eig(&p.eigenvalues_m_inf));
     let _ = writeln!(
         s,
         "theorem 1       {} (c_q > sigma: {}; 2E(0) = {:.6} vs sigma (1 + c_q/sigma)^2 = {:.6})",

@@ -1,0 +1,43 @@
+//! The step allocates nothing: a counting global allocator watches `World::step`.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn stepping_allocates_nothing_on_any_path() {
+    for overrides in [
+        vec![],
+        vec!["kernel=cucker-smale", "beta=0.5"],
+        vec!["psi=1.0", "k0=10.0", "projection=true"],
+        vec!["model=flat", "law=target", "psi=1.0"],
+        vec!["target_law=external"],
+    ] {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let text = sim_core::scenario::builtin("paper-complete-exact").unwrap();
+        let mut world = sim_core::Scenario::parse(text, &o, None).unwrap().world().unwrap();
+        world.step();
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        world.step_n(100);
+        let after = ALLOCATIONS.load(Ordering::SeqCst);
+        assert_eq!(after, before, "{overrides:?}: {} allocations in 100 steps", after - before);
+    }
+}
