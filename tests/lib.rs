@@ -62,3 +62,86 @@ pub fn run_with_watchdog(cmd: &mut Command, limit: Duration) -> Output {
         }
     }
 }
+
+/// A unique iceoryx2 prefix for one test, so parallel tests never see each other.
+pub fn unique_prefix(test: &str) -> String {
+    format!("st_{test}_{}_", std::process::id())
+}
+
+/// A child process that is killed and reaped on drop (on every exit path of a test).
+pub struct ChildGuard {
+    /// The child.
+    pub child: std::process::Child,
+    name: String,
+}
+
+impl ChildGuard {
+    /// Spawns `bin` with `args`, stdout and stderr captured to files in `dir`.
+    pub fn spawn(dir: &TestDir, name: &str, bin_name: &str, args: &[&str]) -> Self {
+        let out = std::fs::File::create(dir.path(&format!("{name}.stdout"))).expect("stdout file");
+        let err = std::fs::File::create(dir.path(&format!("{name}.stderr"))).expect("stderr file");
+        let child = Command::new(bin(bin_name))
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {bin_name}: {e}"));
+        ChildGuard { child, name: name.to_string() }
+    }
+
+    /// Sends a signal (SIGTERM = 15, SIGKILL = 9, SIGINT = 2).
+    pub fn signal(&self, sig: i32) {
+        let status = Command::new("kill").arg(format!("-{sig}")).arg(self.child.id().to_string()).status();
+        assert!(status.is_ok_and(|s| s.success()), "kill -{sig} {}", self.name);
+    }
+
+    /// Waits for the exit, killing the child after `limit` (a watchdog).
+    pub fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().expect("poll the child") {
+                return status;
+            }
+            if start.elapsed() > limit {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!("watchdog: {} still running after {limit:?}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The files that an iceoryx2 prefix has in `/dev/shm` and under iceoryx2's root folder.
+pub fn prefix_files(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, prefix, out);
+            } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(p);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
+}
+
+/// Removes every file of `prefix` (call once no process of the prefix is alive).
+pub fn remove_prefix(prefix: &str) {
+    for p in prefix_files(prefix) {
+        let _ = std::fs::remove_file(p);
+    }
+}

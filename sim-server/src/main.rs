@@ -1,9 +1,15 @@
-//! `sim-server`: headless runs of the paper's scenarios (and, later, the simulation service).
+//! `sim-server`: headless runs of the paper's scenarios, the simulation service, and journal replay.
 #![allow(clippy::print_stdout, reason = "a command-line program prints its results")]
 
 mod config;
 mod headless;
+mod journal;
+mod pace;
 mod progress;
+mod replay;
+mod savefile;
+mod serve;
+mod stages;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -20,6 +26,10 @@ struct Cli {
 enum Command {
     /// Integrate a scenario headless (no IPC) and print the measured and predicted decay.
     Run(headless::RunArgs),
+    /// Serve a scenario: publish snapshots over iceoryx2, take target commands and control requests.
+    Serve(serve::ServeArgs),
+    /// Re-run a journal without a clock and check its state hashes.
+    Replay(replay::ReplayArgs),
     /// List the built-in scenarios.
     List,
 }
@@ -28,6 +38,8 @@ fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
         Command::Run(args) => headless::run(&args)?,
+        Command::Serve(args) => return serve::run(&args),
+        Command::Replay(args) => return replay::run(&args),
         Command::List => {
             for (name, text) in sim_core::scenario::BUILTIN {
                 let description = sim_core::Scenario::parse(text, &[], None)

@@ -2,3 +2,5 @@
 
 // `sim-server run`: headless runs, their files and their errors.
 mod headless;
+// `sim-server serve` with real iceoryx2 ports: snapshots, commands, control, journal, faults.
+mod serve;

@@ -1,0 +1,364 @@
+//! # sim_client: talk to a running `sim-server serve`
+//!
+//! A typed layer over the wire protocol of `sim-protocol`: connect to an instance (retrying until
+//! the server's services exist, with a timeout), check its run information, receive snapshots
+//! with a deadline, send target commands and read their acknowledgements, send control requests,
+//! and join or leave lockstep. Every wait has a deadline, so a dead or stalled server is
+//! reported in bounded time, never waited on forever.
+//!
+//! ```no_run
+//! use sim_client::{Connection, Policy};
+//! use std::time::Duration;
+//! # fn main() -> Result<(), sim_client::ClientError> {
+//! let mut conn = Connection::connect("default", None, 7, Duration::from_secs(5))?;
+//! conn.join(Duration::from_millis(500), Policy::Evict)?;        // drive the server in lockstep
+//! for _ in 0..100 {
+//!     let snap = conn.next_snapshot(Duration::from_secs(2))?;    // snapshot k
+//!     let u = [0.0, 0.0, 0.5];                                   // your controller here
+//!     conn.send_input(snap.header.step, u)?;                     // drives step k → k+1
+//! }
+//! # Ok(()) }
+//! ```
+
+use sim_protocol::iceoryx2::port::client::Client as RrClient;
+use sim_protocol::iceoryx2::port::listener::Listener;
+use sim_protocol::iceoryx2::port::notifier::Notifier;
+use sim_protocol::iceoryx2::port::publisher::Publisher;
+use sim_protocol::iceoryx2::port::subscriber::Subscriber;
+use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::{
+    AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance, Side,
+    SnapshotHeader, TargetCommand,
+};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+
+pub use sim_protocol;
+pub use sim_protocol::TimeoutPolicy as Policy;
+
+/// What can go wrong talking to a server.
+#[derive(Debug, Error)]
+pub enum ClientError {
+    /// The server's services did not appear in time.
+    #[error("no sim-server serves instance `{instance}` (prefix {prefix}) after {waited:?}: is it running with the same --instance and --prefix?")]
+    NotFound {
+        /// The instance.
+        instance: String,
+        /// The prefix.
+        prefix: String,
+        /// How long we tried.
+        waited: Duration,
+    },
+    /// The server speaks another protocol version.
+    #[error("incompatible server: protocol {server:016x} (schema {server_schema}), this client {client:016x} (schema {client_schema}); use matching builds")]
+    Incompatible {
+        /// The server's protocol hash.
+        server: u64,
+        /// The client's.
+        client: u64,
+        /// The server's schema.
+        server_schema: u32,
+        /// The client's.
+        client_schema: u32,
+    },
+    /// Nothing arrived before the deadline.
+    #[error("no {what} from the server within {waited:?}: it is stalled, paused or gone")]
+    Timeout {
+        /// What was awaited.
+        what: &'static str,
+        /// How long.
+        waited: Duration,
+    },
+    /// The server refused a control request.
+    #[error("the server refused `{request}`: {message}")]
+    Refused {
+        /// The request.
+        request: String,
+        /// The server's reason.
+        message: String,
+    },
+    /// An iceoryx2 failure.
+    #[error("iceoryx2: {0}")]
+    Ipc(String),
+    /// A bad argument.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ClientError {
+    move |e| ClientError::Ipc(format!("{what}: {e:?}"))
+}
+
+/// One received snapshot, copied out of shared memory (the sample is returned at once, so a
+/// slow reader never holds the server's memory).
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    /// The header.
+    pub header: SnapshotHeader,
+    /// The agents.
+    pub agents: Vec<AgentState>,
+    /// CLOCK_MONOTONIC at receipt, in ns.
+    pub received_ns: u64,
+}
+
+/// The ports of one connection.
+struct Ports {
+    snapshots: Subscriber<ipc::Service, [AgentState], SnapshotHeader>,
+    snapshot_event: Listener<ipc::Service>,
+    commands: Publisher<ipc::Service, TargetCommand, ()>,
+    acks: Subscriber<ipc::Service, CommandAck, ()>,
+    control: RrClient<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    wake: Notifier<ipc::Service>,
+}
+
+impl Ports {
+    /// Opens every service; fails while the server has not created them.
+    fn open(node: &Node<ipc::Service>, inst: &Instance) -> Result<Self, ClientError> {
+        let e = |e: Box<dyn std::error::Error + Send + Sync>| ClientError::Ipc(e.to_string());
+        let control = sim_protocol::control_service(node, inst, Side::Client).map_err(e)?;
+        let snapshots = sim_protocol::snapshot_service(node, inst, Side::Client).map_err(e)?;
+        let snapshot_event = sim_protocol::event_service(node, inst, "snapshot", Side::Client).map_err(e)?;
+        let commands = sim_protocol::command_service(node, inst, Side::Client).map_err(e)?;
+        let acks = sim_protocol::ack_service(node, inst, Side::Client).map_err(e)?;
+        let wake = sim_protocol::event_service(node, inst, "wake", Side::Client).map_err(e)?;
+        Ok(Ports {
+            snapshots: snapshots.subscriber_builder().create().map_err(ipc("snapshot subscriber"))?,
+            snapshot_event: snapshot_event.listener_builder().create().map_err(ipc("snapshot listener"))?,
+            commands: commands.publisher_builder().create().map_err(ipc("command publisher"))?,
+            acks: acks.subscriber_builder().create().map_err(ipc("ack subscriber"))?,
+            control: control.client_builder().create().map_err(ipc("control client"))?,
+            wake: wake.notifier_builder().create().map_err(ipc("wake notifier"))?,
+        })
+    }
+}
+
+/// A connection to one server instance.
+pub struct Connection {
+    ports: Ports,
+    // Dropped after the ports (fields drop in order), as iceoryx2 wants.
+    node: Node<ipc::Service>,
+    client_id: u64,
+    seq: u64,
+    info: ControlResponse,
+    /// (epoch, step) of the last snapshot returned.
+    last: Option<(u64, u64)>,
+    missed: u64,
+}
+
+impl Connection {
+    /// Connects as `client_id` to `instance` under `prefix`, retrying until `timeout`, and refuses
+    /// a server of another protocol. A `client_id` ≠ 0 is registered as a command source; 0
+    /// connects as a pure observer.
+    pub fn connect(
+        instance: &str,
+        prefix: Option<&str>,
+        client_id: u64,
+        timeout: Duration,
+    ) -> Result<Self, ClientError> {
+        let inst = Instance::new(instance, prefix).map_err(|e| ClientError::Invalid(e.to_string()))?;
+        let node = inst.node(&format!("sim-client-{client_id}")).map_err(|e| ClientError::Ipc(e.to_string()))?;
+        let start = Instant::now();
+        let ports = loop {
+            match Ports::open(&node, &inst) {
+                Ok(ports) => break ports,
+                Err(_) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
+                Err(_) => {
+                    return Err(ClientError::NotFound {
+                        instance: instance.to_string(),
+                        prefix: prefix.unwrap_or("iox2_").to_string(),
+                        waited: timeout,
+                    })
+                }
+            }
+        };
+        let mut c =
+            Connection { ports, node, client_id, seq: 0, info: ControlResponse::default(), last: None, missed: 0 };
+        let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
+        let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
+        if info.protocol_hash != sim_protocol::protocol_hash() || info.schema != sim_protocol::SCHEMA_VERSION {
+            return Err(ClientError::Incompatible {
+                server: info.protocol_hash,
+                client: sim_protocol::protocol_hash(),
+                server_schema: info.schema,
+                client_schema: sim_protocol::SCHEMA_VERSION,
+            });
+        }
+        c.info = info;
+        if client_id != 0 {
+            let mut req = ControlRequest::new(ControlKind::Register);
+            req.client_id = client_id;
+            c.control_ok(req, "register")?;
+        }
+        Ok(c)
+    }
+
+    /// The server's run information as answered at connect time.
+    pub fn info(&self) -> &ControlResponse {
+        &self.info
+    }
+
+    /// This client's id.
+    pub fn client_id(&self) -> u64 {
+        self.client_id
+    }
+
+    /// Snapshots skipped between two received ones, so far (the server never waits for readers).
+    pub fn missed_steps(&self) -> u64 {
+        self.missed
+    }
+
+    /// The iceoryx2 node (for users who add their own ports).
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// Sends a control request and waits for its answer.
+    pub fn request(&mut self, req: ControlRequest, timeout: Duration) -> Result<ControlResponse, ClientError> {
+        let pending = self.ports.control.send_copy(req).map_err(ipc("send control request"))?;
+        let _ = self.ports.wake.notify();
+        let start = Instant::now();
+        loop {
+            if let Some(resp) = pending.receive().map_err(ipc("receive control response"))? {
+                return Ok(*resp.payload());
+            }
+            if start.elapsed() > timeout {
+                return Err(ClientError::Timeout { what: "control response", waited: timeout });
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+
+    /// Sends a request and turns a refusal into [`ClientError::Refused`].
+    pub fn control_ok(&mut self, req: ControlRequest, name: &str) -> Result<ControlResponse, ClientError> {
+        let resp = self.request(req, Duration::from_secs(5))?;
+        if resp.ok == 1 {
+            Ok(resp)
+        } else {
+            Err(ClientError::Refused { request: name.to_string(), message: resp.message() })
+        }
+    }
+
+    /// A control request by kind with an argument.
+    pub fn simple(&mut self, kind: ControlKind, arg: u64) -> Result<ControlResponse, ClientError> {
+        self.control_ok(ControlRequest::new(kind).with_arg(arg), &format!("{kind:?}"))
+    }
+
+    /// A control request by kind with a text argument (a path or a pace).
+    pub fn with_text(&mut self, kind: ControlKind, text: &str) -> Result<ControlResponse, ClientError> {
+        let req = ControlRequest::new(kind).with_text(text).map_err(|e| ClientError::Invalid(e.to_string()))?;
+        self.control_ok(req, &format!("{kind:?} {text}"))
+    }
+
+    /// Joins lockstep: the server then waits for this client's command (or "done") every step.
+    pub fn join(&mut self, deadline: Duration, policy: Policy) -> Result<ControlResponse, ClientError> {
+        let mut req = ControlRequest::new(ControlKind::Join).with_arg(deadline.as_millis().max(1) as u64);
+        req.client_id = self.client_id;
+        req.policy = policy as u32;
+        self.control_ok(req, "join")
+    }
+
+    /// Leaves lockstep.
+    pub fn leave(&mut self) -> Result<ControlResponse, ClientError> {
+        let mut req = ControlRequest::new(ControlKind::Leave);
+        req.client_id = self.client_id;
+        self.control_ok(req, "leave")
+    }
+
+    /// The newest snapshot, waiting up to `timeout` for one newer than the last returned.
+    pub fn next_snapshot(&mut self, timeout: Duration) -> Result<Snapshot, ClientError> {
+        let start = Instant::now();
+        loop {
+            let mut newest: Option<Snapshot> = None;
+            while let Some(sample) = self.ports.snapshots.receive().map_err(ipc("receive snapshot"))? {
+                newest = Some(Snapshot {
+                    header: *sample.user_header(),
+                    agents: sample.payload().to_vec(),
+                    received_ns: sim_protocol::monotonic_ns(),
+                });
+            }
+            if let Some(s) = newest {
+                let key = (s.header.epoch, s.header.step);
+                if self.last != Some(key) {
+                    if let Some((epoch, step)) = self.last {
+                        if epoch == key.0 && key.1 > step + 1 {
+                            self.missed += key.1 - step - 1;
+                        }
+                    }
+                    self.last = Some(key);
+                    return Ok(s);
+                }
+            }
+            let left = timeout
+                .checked_sub(start.elapsed())
+                .ok_or(ClientError::Timeout { what: "snapshot", waited: timeout })?;
+            self.ports
+                .snapshot_event
+                .timed_wait(|_| {}, left.min(Duration::from_millis(100)))
+                .map_err(ipc("wait for snapshot"))?;
+        }
+    }
+
+    /// Sends `u` to drive step `apply_at_step`; returns the command's sequence number.
+    pub fn send_input(&mut self, apply_at_step: u64, u: [f64; 3]) -> Result<u64, ClientError> {
+        self.send(CommandKind::Input as u32, apply_at_step, u)
+    }
+
+    /// Tells a lockstep server this client is done with step `step` (no new input).
+    pub fn send_done(&mut self, step: u64) -> Result<u64, ClientError> {
+        self.send(CommandKind::Done as u32, step, [0.0; 3])
+    }
+
+    /// Sends a raw command (any kind value, for tests of the server's validation).
+    pub fn send(&mut self, kind: u32, apply_at_step: u64, u: [f64; 3]) -> Result<u64, ClientError> {
+        self.seq += 1;
+        let cmd = TargetCommand {
+            client_id: self.client_id,
+            seq: self.seq,
+            apply_at_step,
+            u,
+            send_ns: sim_protocol::monotonic_ns(),
+            kind,
+            _pad: 0,
+        };
+        self.ports.commands.send_copy(cmd).map_err(ipc("send command"))?;
+        let _ = self.ports.wake.notify();
+        Ok(self.seq)
+    }
+
+    /// Acknowledgements for this client that have arrived.
+    pub fn acks(&mut self) -> Result<Vec<CommandAck>, ClientError> {
+        let mut out = Vec::new();
+        while let Some(sample) = self.ports.acks.receive().map_err(ipc("receive ack"))? {
+            if sample.payload().client_id == self.client_id {
+                out.push(*sample.payload());
+            }
+        }
+        Ok(out)
+    }
+
+    /// Waits for the ack of `seq`, keeping the others that arrive meanwhile in `seen`.
+    pub fn wait_ack(
+        &mut self,
+        seq: u64,
+        timeout: Duration,
+        seen: &mut Vec<CommandAck>,
+    ) -> Result<CommandAck, ClientError> {
+        let start = Instant::now();
+        loop {
+            let fresh = self.acks()?;
+            seen.extend(fresh);
+            if let Some(i) = seen.iter().position(|a| a.seq == seq) {
+                return Ok(seen.remove(i));
+            }
+            if start.elapsed() > timeout {
+                return Err(ClientError::Timeout { what: "command ack", waited: timeout });
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+}
+
+/// The status of an ack as an enum (unknown values as `None`).
+pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
+    AckStatus::from_u32(ack.status)
+}

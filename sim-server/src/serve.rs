@@ -1,0 +1,941 @@
+//! `sim-server serve`: the fixed-step simulation service over iceoryx2.
+//!
+//! One thread, one loop: answer control requests, take in commands, then either step (apply the
+//! commands due at this step, integrate, hash, publish, journal) or wait on the `wake` event until
+//! the pace allows the next step. Nothing a client sends can make a step fail: commands and
+//! requests are validated before they touch the world, and refusals are answered with reasons.
+
+use crate::config::ScenarioArgs;
+use crate::journal::{bits, JournalWriter};
+use crate::pace::Pace;
+use crate::savefile;
+use crate::stages::{Stage, StageTimes};
+use anyhow::{bail, Context, Result};
+use sim_core::{Metrics, Scenario, Vec3, World};
+use sim_protocol::iceoryx2::port::listener::Listener;
+use sim_protocol::iceoryx2::port::notifier::Notifier;
+use sim_protocol::iceoryx2::port::publisher::Publisher;
+use sim_protocol::iceoryx2::port::server::Server as RrServer;
+use sim_protocol::iceoryx2::port::subscriber::Subscriber;
+use sim_protocol::iceoryx2::port::update_connections::UpdateConnections;
+use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::iceoryx2::waitset::WaitSetRunResult;
+use sim_protocol::{
+    AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance,
+    LastApplied, Side, SnapshotHeader, TargetCommand, TimeoutPolicy, FLAG_EXTERNAL, FLAG_FINISHED, FLAG_PAUSED,
+    MAX_SOURCES,
+};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use tracing::{debug_span, info, warn};
+
+/// Who drives the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetControl {
+    /// The scenario's own law (the server runs usefully alone).
+    Builtin,
+    /// Commands from clients only; `u_γ` is held at 0 until the first.
+    External,
+}
+
+/// Flags of `sim-server serve`.
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// `fast`, `realtime[:FACTOR]` or `lockstep`.
+    #[arg(long, default_value = "fast", value_parser = |s: &str| Pace::parse(s).map_err(|e| e.to_string()))]
+    pace: Pace,
+    /// Who drives the target.
+    #[arg(long, value_enum, default_value_t = TargetControl::Builtin)]
+    target_control: TargetControl,
+    /// The instance name: services are `spheretrack/<NAME>/...`.
+    #[arg(long, default_value = "default", value_name = "NAME")]
+    instance: String,
+    /// The iceoryx2 prefix (isolates groups of processes on one host).
+    #[arg(long, value_name = "IOX_PREFIX")]
+    prefix: Option<String>,
+    /// Record a journal for `sim-server replay`.
+    #[arg(long, value_name = "FILE")]
+    journal: Option<PathBuf>,
+    /// Journal the state hash every K steps.
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    hash_every: u64,
+    /// Write a Chrome/Perfetto trace of the hot loop's stages.
+    #[arg(long, value_name = "FILE")]
+    trace_chrome: Option<PathBuf>,
+    /// Commands with |u| above this are refused.
+    #[arg(long, default_value_t = 1e3, value_name = "U")]
+    max_u: f64,
+    /// Start paused (clients then resume, step or run-until).
+    #[arg(long)]
+    paused: bool,
+    /// Exit when `--until` is reached (default: hold there and keep answering).
+    #[arg(long)]
+    exit_at_until: bool,
+}
+
+/// Commands waiting for a future step, at most.
+const MAX_PENDING: usize = 4096;
+/// How long an idle wait lasts before the loop looks around again.
+const IDLE_WAIT: Duration = Duration::from_millis(50);
+/// Waits shorter than this are slept, not waited on the wake event.
+const PRECISE_SLEEP: Duration = Duration::from_millis(2);
+/// How often a fast run looks for SIGINT/SIGTERM and dead nodes.
+const HOUSEKEEPING: Duration = Duration::from_millis(20);
+
+struct Participant {
+    deadline: Duration,
+    policy: TimeoutPolicy,
+    /// The highest step this participant has sent a command or "done" for.
+    ready_through: Option<u64>,
+}
+
+struct Client {
+    id: u64,
+    last_seq: Option<u64>,
+    lockstep: Option<Participant>,
+}
+
+/// The iceoryx2 ports of a server.
+struct Ports {
+    node: Node<ipc::Service>,
+    snapshots: Publisher<ipc::Service, [AgentState], SnapshotHeader>,
+    snapshot_event: Notifier<ipc::Service>,
+    commands: Subscriber<ipc::Service, TargetCommand, ()>,
+    acks: Publisher<ipc::Service, CommandAck, ()>,
+    control: RrServer<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    wake: Listener<ipc::Service>,
+}
+
+fn ipc_err(what: &str) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> anyhow::Error + '_ {
+    move |e| anyhow::anyhow!("{what}: {e}")
+}
+
+impl Ports {
+    fn open(instance: &Instance, n: usize) -> Result<Self> {
+        let node = instance.node("sim-server").map_err(ipc_err("cannot create the iceoryx2 node"))?;
+        let busy = |e: String| {
+            anyhow::anyhow!(
+                "{e}; is another sim-server serving --instance {} in this --prefix? Stop it or pick another instance",
+                instance.name
+            )
+        };
+        let snapshots = sim_protocol::snapshot_service(&node, instance, Side::Server)
+            .map_err(ipc_err("snapshot service"))?
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| busy(format!("snapshot publisher: {e:?}")))?;
+        let snapshot_event = sim_protocol::event_service(&node, instance, "snapshot", Side::Server)
+            .map_err(ipc_err("snapshot event service"))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("snapshot notifier: {e:?}"))?;
+        let commands = sim_protocol::command_service(&node, instance, Side::Server)
+            .map_err(ipc_err("command service"))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("command subscriber: {e:?}"))?;
+        let acks = sim_protocol::ack_service(&node, instance, Side::Server)
+            .map_err(ipc_err("ack service"))?
+            .publisher_builder()
+            .create()
+            .map_err(|e| busy(format!("ack publisher: {e:?}")))?;
+        let control = sim_protocol::control_service(&node, instance, Side::Server)
+            .map_err(ipc_err("control service"))?
+            .server_builder()
+            .create()
+            .map_err(|e| busy(format!("control server: {e:?}")))?;
+        let wake = sim_protocol::event_service(&node, instance, "wake", Side::Server)
+            .map_err(ipc_err("wake event service"))?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("wake listener: {e:?}"))?;
+        Ok(Ports { node, snapshots, snapshot_event, commands, acks, control, wake })
+    }
+}
+
+/// Removes what dead nodes of this prefix left behind (a server killed with SIGKILL, say), so a
+/// new server can start in the same prefix at once.
+fn remove_stale_nodes(config: &Config) -> Result<u64> {
+    let mut removed = 0;
+    Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                removed += 1;
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("cannot list the iceoryx2 nodes of the prefix: {e:?}"))?;
+    Ok(removed)
+}
+
+/// Why the loop ended.
+#[derive(Debug, Clone, PartialEq)]
+enum Exit {
+    Signal,
+    Requested,
+    Until,
+    Aborted(String),
+}
+
+struct Session {
+    sc: Scenario,
+    world: World,
+    external: bool,
+    max_u: f64,
+    pace: Pace,
+    paused: bool,
+    finished: bool,
+    stop_at: Option<u64>,
+    exit_at_until: bool,
+    clients: Vec<Client>,
+    pending: BTreeMap<u64, Vec<TargetCommand>>,
+    pending_len: usize,
+    epoch: u64,
+    overruns: u64,
+    last_applied: [LastApplied; MAX_SOURCES],
+    journal: Option<JournalWriter>,
+    hash_every: u64,
+    exit: Option<Exit>,
+    /// Real-time schedule: step `anchor_step` was due at `anchor`.
+    anchor: (Instant, u64),
+    /// Lockstep: since when the server waits for step k.
+    waiting_since: Option<(u64, Instant)>,
+    times: StageTimes,
+    publish_errors: u64,
+}
+
+enum Action {
+    Step,
+    Wait(Duration),
+}
+
+impl Session {
+    fn note(&mut self, text: std::fmt::Arguments<'_>) {
+        let step = self.world.step_index();
+        info!(step, "{text}");
+        self.journal_line(format_args!("note {step} {text}"));
+    }
+
+    fn journal_line(&mut self, line: std::fmt::Arguments<'_>) {
+        if let Some(j) = self.journal.as_mut() {
+            if let Err(e) = j.line(line) {
+                // A full disk must not stop the simulation; it is reported once and recording stops.
+                warn!("{e:#}; the journal stops here");
+                self.journal = None;
+            }
+        }
+    }
+
+    fn flags(&self) -> u32 {
+        let mut f = 0;
+        if self.paused {
+            f |= FLAG_PAUSED;
+        }
+        if self.finished {
+            f |= FLAG_FINISHED;
+        }
+        if self.external {
+            f |= FLAG_EXTERNAL;
+        }
+        f
+    }
+
+    fn participants(&self) -> impl Iterator<Item = &Participant> {
+        self.clients.iter().filter_map(|c| c.lockstep.as_ref())
+    }
+
+    fn client_mut(&mut self, id: u64) -> Option<&mut Client> {
+        self.clients.iter_mut().find(|c| c.id == id)
+    }
+
+    fn reanchor(&mut self) {
+        self.anchor = (Instant::now(), self.world.step_index());
+        self.waiting_since = None;
+    }
+
+    /// What to do next, applying lockstep timeout policies on the way.
+    fn next_action(&mut self) -> Action {
+        if self.paused || self.finished || self.exit.is_some() {
+            return Action::Wait(IDLE_WAIT);
+        }
+        let k = self.world.step_index();
+        if self.stop_at.is_some_and(|s| k >= s) {
+            self.stop_at = None;
+            self.paused = true;
+            self.note(format_args!("paused after the requested steps"));
+            return Action::Wait(IDLE_WAIT);
+        }
+        match self.pace {
+            Pace::Fast => Action::Step,
+            Pace::Realtime(factor) => {
+                let (t0, s0) = self.anchor;
+                let period = Duration::from_secs_f64(self.world.dt() / factor);
+                let due = t0 + period.mul_f64((k + 1 - s0) as f64);
+                let now = Instant::now();
+                if now >= due {
+                    if now > due + period {
+                        self.overruns += 1;
+                    }
+                    Action::Step
+                } else {
+                    Action::Wait(due - now)
+                }
+            }
+            Pace::Lockstep => self.lockstep_action(k),
+        }
+    }
+
+    fn lockstep_action(&mut self, k: u64) -> Action {
+        if self.participants().next().is_none() {
+            return Action::Wait(IDLE_WAIT);
+        }
+        let ready = |p: &Participant| p.ready_through.is_some_and(|r| r >= k);
+        if self.participants().all(ready) {
+            return Action::Step;
+        }
+        let since = match self.waiting_since {
+            Some((step, since)) if step == k => since,
+            _ => {
+                let now = Instant::now();
+                self.waiting_since = Some((k, now));
+                now
+            }
+        };
+        let now = Instant::now();
+        let mut next_deadline = IDLE_WAIT;
+        let mut expired = Vec::new();
+        for c in &self.clients {
+            if let Some(p) = c.lockstep.as_ref().filter(|p| !ready(p)) {
+                let due = since + p.deadline;
+                if now >= due {
+                    expired.push((c.id, p.policy));
+                } else {
+                    next_deadline = next_deadline.min(due - now);
+                }
+            }
+        }
+        for (id, policy) in expired {
+            self.note(format_args!("lockstep client {id} missed its deadline for step {k}: policy {}", policy.name()));
+            match policy {
+                TimeoutPolicy::Hold => {
+                    if let Some(p) = self.client_mut(id).and_then(|c| c.lockstep.as_mut()) {
+                        p.ready_through = Some(k);
+                    }
+                }
+                TimeoutPolicy::Pause => {
+                    self.paused = true;
+                    self.waiting_since = None;
+                }
+                TimeoutPolicy::Evict => {
+                    if let Some(c) = self.client_mut(id) {
+                        c.lockstep = None;
+                    }
+                    self.note(format_args!("evicted lockstep client {id}"));
+                }
+                TimeoutPolicy::Abort => {
+                    self.exit = Some(Exit::Aborted(format!("lockstep client {id} missed its deadline for step {k}")));
+                }
+            }
+        }
+        if self.paused || self.exit.is_some() {
+            return Action::Wait(IDLE_WAIT);
+        }
+        if self.participants().next().is_none() {
+            return Action::Wait(IDLE_WAIT);
+        }
+        if self.participants().all(ready) {
+            Action::Step
+        } else {
+            Action::Wait(next_deadline)
+        }
+    }
+
+    fn ack(&self, ports: &Ports, c: &TargetCommand, status: AckStatus, step: u64) {
+        let ack = CommandAck {
+            client_id: c.client_id,
+            seq: c.seq,
+            apply_at_step: c.apply_at_step,
+            step,
+            send_ns: c.send_ns,
+            status: status as u32,
+            _pad: 0,
+        };
+        if let Err(e) = ports.acks.send_copy(ack) {
+            warn!("cannot send an ack: {e:?}");
+        }
+    }
+
+    fn check(&self, c: &TargetCommand) -> Result<(), AckStatus> {
+        let kind = match c.kind {
+            k if k == CommandKind::Input as u32 => CommandKind::Input,
+            k if k == CommandKind::Done as u32 => CommandKind::Done,
+            _ => return Err(AckStatus::BadKind),
+        };
+        let client = self.clients.iter().find(|x| x.id == c.client_id).ok_or(AckStatus::UnknownClient)?;
+        if client.last_seq.is_some_and(|s| c.seq <= s) {
+            return Err(AckStatus::StaleSeq);
+        }
+        if kind == CommandKind::Input {
+            if !self.external {
+                return Err(AckStatus::BuiltinControl);
+            }
+            if !c.u.iter().all(|x| x.is_finite()) {
+                return Err(AckStatus::NonFinite);
+            }
+            let norm = c.u.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if norm > self.max_u {
+                return Err(AckStatus::AboveBound);
+            }
+        }
+        if c.apply_at_step < self.world.step_index() {
+            return Err(AckStatus::Late);
+        }
+        if self.pending_len >= MAX_PENDING {
+            return Err(AckStatus::QueueFull);
+        }
+        Ok(())
+    }
+
+    fn take_commands(&mut self, ports: &Ports) {
+        loop {
+            let c = match ports.commands.receive() {
+                Ok(Some(sample)) => *sample.payload(),
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("cannot receive commands: {e:?}");
+                    break;
+                }
+            };
+            match self.check(&c) {
+                Err(status) => self.ack(ports, &c, status, self.world.step_index()),
+                Ok(()) => {
+                    if let Some(client) = self.client_mut(c.client_id) {
+                        client.last_seq = Some(c.seq);
+                        if let Some(p) = client.lockstep.as_mut() {
+                            p.ready_through = Some(p.ready_through.map_or(c.apply_at_step, |r| r.max(c.apply_at_step)));
+                        }
+                    }
+                    self.pending.entry(c.apply_at_step).or_default().push(c);
+                    self.pending_len += 1;
+                }
+            }
+        }
+    }
+
+    /// Applies the commands due at the current step: the highest (client id, seq) input wins.
+    fn apply_due(&mut self, ports: &Ports) {
+        let k = self.world.step_index();
+        let Some(cmds) = self.pending.remove(&k) else { return };
+        self.pending_len -= cmds.len();
+        let winner =
+            cmds.iter().filter(|c| c.kind == CommandKind::Input as u32).max_by_key(|c| (c.client_id, c.seq)).copied();
+        for c in &cmds {
+            let is_winner = winner.is_some_and(|w| w.client_id == c.client_id && w.seq == c.seq);
+            let status = if c.kind == CommandKind::Done as u32 || is_winner {
+                AckStatus::Applied
+            } else {
+                AckStatus::Superseded
+            };
+            if is_winner {
+                self.world.hold_input(Vec3::new(c.u[0], c.u[1], c.u[2]));
+                self.journal_line(format_args!(
+                    "input {k} {} {} {} {} {}",
+                    c.client_id,
+                    c.seq,
+                    bits(c.u[0]),
+                    bits(c.u[1]),
+                    bits(c.u[2])
+                ));
+                if let Some(slot) = self.clients.iter().position(|x| x.id == c.client_id).filter(|s| *s < MAX_SOURCES) {
+                    self.last_applied[slot] = LastApplied { client_id: c.client_id, seq: c.seq, step: k };
+                }
+            }
+            self.ack(ports, c, status, k);
+        }
+    }
+
+    fn drop_pending(&mut self, ports: &Ports) {
+        let pending = std::mem::take(&mut self.pending);
+        self.pending_len = 0;
+        for c in pending.values().flatten() {
+            self.ack(ports, c, AckStatus::Superseded, self.world.step_index());
+        }
+        for c in &mut self.clients {
+            if let Some(p) = c.lockstep.as_mut() {
+                p.ready_through = None;
+            }
+        }
+    }
+
+    fn advance(&mut self, ports: &Ports) {
+        let timed = |times: &mut StageTimes, stage: Stage, start: Instant| {
+            times.record(stage, start.elapsed().as_nanos() as u64);
+        };
+        let t = Instant::now();
+        {
+            let _s = debug_span!("apply").entered();
+            self.apply_due(ports);
+        }
+        timed(&mut self.times, Stage::Apply, t);
+        let t = Instant::now();
+        {
+            let _s = debug_span!("integrate").entered();
+            self.world.step();
+        }
+        timed(&mut self.times, Stage::Integrate, t);
+        let t = Instant::now();
+        let hash = {
+            let _s = debug_span!("hash").entered();
+            self.world.state_hash()
+        };
+        timed(&mut self.times, Stage::Hash, t);
+        let k = self.world.step_index();
+        if self.sc.until_step <= k && self.stop_at.is_none() {
+            self.finished = true;
+        }
+        let t = Instant::now();
+        {
+            let _s = debug_span!("publish").entered();
+            self.publish(ports, hash);
+        }
+        timed(&mut self.times, Stage::Publish, t);
+        let t = Instant::now();
+        {
+            let _s = debug_span!("journal").entered();
+            if k % self.hash_every == 0 {
+                self.journal_line(format_args!("hash {k} {hash:016x}"));
+            }
+        }
+        timed(&mut self.times, Stage::Journal, t);
+        self.waiting_since = None;
+        if self.finished {
+            self.note(format_args!("reached --until (t = {})", self.world.time()));
+            if self.exit_at_until {
+                self.exit = Some(Exit::Until);
+            }
+        }
+    }
+
+    fn publish(&mut self, ports: &Ports, hash: u64) {
+        let st = self.world.state();
+        let u = self.world.held_input();
+        let u = if self.external { u } else { self.sc.model.spec().target_law.input(self.world.time(), &u) };
+        let header = SnapshotHeader {
+            schema: sim_protocol::SCHEMA_VERSION,
+            flags: self.flags(),
+            step: self.world.step_index(),
+            t: self.world.time(),
+            dt: self.world.dt(),
+            n: st.n() as u64,
+            state_hash: hash,
+            publish_ns: 0,
+            epoch: self.epoch,
+            target_q: st.target.q.into(),
+            target_p: st.target.p.into(),
+            u: u.into(),
+            last_applied: self.last_applied,
+        };
+        let result = ports.snapshots.loan_slice_uninit(st.n()).map_err(|e| format!("{e:?}")).and_then(|mut sample| {
+            *sample.user_header_mut() = header;
+            // Written straight into shared memory, no intermediate copy of the state.
+            let mut sample = sample.write_from_fn(|i| AgentState { q: st.q[i].into(), p: st.p[i].into() });
+            sample.user_header_mut().publish_ns = sim_protocol::monotonic_ns();
+            sample.send().map_err(|e| format!("{e:?}"))
+        });
+        if let Err(e) = result {
+            self.publish_errors += 1;
+            if self.publish_errors.is_power_of_two() {
+                warn!("cannot publish snapshot {}: {e} ({} failures so far)", header.step, self.publish_errors);
+            }
+        }
+        let _ = ports.snapshot_event.notify();
+    }
+
+    fn publish_now(&mut self, ports: &Ports) {
+        let hash = self.world.state_hash();
+        self.publish(ports, hash);
+    }
+
+    fn respond(&self, ok: bool, message: &str) -> ControlResponse {
+        let spec = self.sc.model.spec();
+        let (pace, pace_factor) = self.pace.wire();
+        ControlResponse {
+            ok: ok as u32,
+            schema: sim_protocol::SCHEMA_VERSION,
+            step: self.world.step_index(),
+            t: self.world.time(),
+            state_hash: self.world.state_hash(),
+            flags: self.flags(),
+            pace,
+            pace_factor,
+            overruns: self.overruns,
+            participants: self.participants().count() as u64,
+            epoch: self.epoch,
+            n: spec.n as u64,
+            dt: self.world.dt(),
+            params: [spec.sigma, spec.c_q, spec.c_p, spec.psi, spec.k0],
+            protocol_hash: sim_protocol::protocol_hash(),
+            scenario: sim_protocol::encode_text_lossy(&self.sc.file.name),
+            message: sim_protocol::encode_text_lossy(message),
+        }
+    }
+
+    fn control(&mut self, req: &ControlRequest, ports: &Ports) -> ControlResponse {
+        match self.try_control(req, ports) {
+            Ok(msg) => self.respond(true, &msg),
+            Err(e) => self.respond(false, &format!("{e:#}")),
+        }
+    }
+
+    fn try_control(&mut self, req: &ControlRequest, ports: &Ports) -> Result<String> {
+        let Some(kind) = ControlKind::from_u32(req.kind) else {
+            bail!("unknown control request kind {} (see sim_protocol::ControlKind)", req.kind);
+        };
+        let text = sim_protocol::decode_text(&req.text);
+        let k = self.world.step_index();
+        Ok(match kind {
+            ControlKind::Status | ControlKind::Info => "ok".into(),
+            ControlKind::Pause => {
+                self.paused = true;
+                self.note(format_args!("paused by request"));
+                format!("paused at step {k}")
+            }
+            ControlKind::Resume => {
+                if self.finished {
+                    bail!("the run reached --until at step {k}; use step or run-until to go on");
+                }
+                self.paused = false;
+                self.stop_at = None;
+                self.reanchor();
+                self.note(format_args!("resumed by request"));
+                format!("resumed at step {k}")
+            }
+            ControlKind::Step => {
+                if req.arg == 0 {
+                    bail!("step needs a count ≥ 1 in `arg`");
+                }
+                self.run_to(k.saturating_add(req.arg));
+                format!("running {} steps from step {k}", req.arg)
+            }
+            ControlKind::RunUntil => {
+                if req.arg <= k {
+                    bail!("run-until step {} is not after the current step {k}", req.arg);
+                }
+                self.run_to(req.arg);
+                format!("running until step {}", req.arg)
+            }
+            ControlKind::Reset => {
+                self.drop_pending(ports);
+                self.world = self.sc.world()?;
+                self.epoch += 1;
+                self.finished = false;
+                self.reanchor();
+                let (new_step, hash) = (self.world.step_index(), self.world.state_hash());
+                self.journal_line(format_args!("reset {k}"));
+                self.journal_line(format_args!("hash {new_step} {hash:016x}"));
+                self.publish_now(ports);
+                format!("reset to step {new_step}")
+            }
+            ControlKind::SaveState => {
+                let path = path_arg(&text, "save-state")?;
+                savefile::save(&self.world, &path)?;
+                self.note(format_args!("saved the state to {}", path.display()));
+                format!("saved step {k} to {}", path.display())
+            }
+            ControlKind::RestoreState => {
+                let path = path_arg(&text, "restore-state")?;
+                if path.to_str().is_none_or(|p| p.contains(char::is_whitespace)) {
+                    bail!("restore-state: the path must be UTF-8 without spaces (it is journaled as one word)");
+                }
+                let saved = savefile::load(&path, self.world.model().n())?;
+                self.drop_pending(ports);
+                self.world.restore(saved.state, saved.step, saved.held)?;
+                self.epoch += 1;
+                self.finished = false;
+                self.reanchor();
+                let (new_step, hash) = (self.world.step_index(), self.world.state_hash());
+                self.journal_line(format_args!("restore {k} {} {new_step} {hash:016x}", path.display()));
+                self.publish_now(ports);
+                format!("restored step {new_step} from {}", path.display())
+            }
+            ControlKind::SetPace => {
+                let pace = Pace::parse(&text)?;
+                self.pace = pace;
+                self.reanchor();
+                self.note(format_args!("pace set to {pace}"));
+                format!("pace {}", self.pace)
+            }
+            ControlKind::Shutdown => {
+                self.exit = Some(Exit::Requested);
+                "shutting down".into()
+            }
+            ControlKind::Register => {
+                self.register(req.client_id)?;
+                format!("client {} registered", req.client_id)
+            }
+            ControlKind::Join => {
+                let policy = TimeoutPolicy::from_u32(req.policy).with_context(|| {
+                    format!("join: unknown timeout policy {} (0 hold, 1 pause, 2 evict, 3 abort)", req.policy)
+                })?;
+                if req.arg == 0 {
+                    bail!("join: the deadline `arg` must be ≥ 1 ms");
+                }
+                self.register(req.client_id)?;
+                let client = self.client_mut(req.client_id).expect("just registered");
+                client.lockstep =
+                    Some(Participant { deadline: Duration::from_millis(req.arg), policy, ready_through: None });
+                self.note(format_args!(
+                    "lockstep client {} joined (deadline {} ms, policy {})",
+                    req.client_id,
+                    req.arg,
+                    policy.name()
+                ));
+                format!("client {} joined lockstep", req.client_id)
+            }
+            ControlKind::Leave => {
+                let Some(client) = self.client_mut(req.client_id) else {
+                    bail!("leave: client {} is not registered", req.client_id);
+                };
+                client.lockstep = None;
+                self.note(format_args!("lockstep client {} left", req.client_id));
+                format!("client {} left lockstep", req.client_id)
+            }
+        })
+    }
+
+    fn run_to(&mut self, step: u64) {
+        self.stop_at = Some(step);
+        self.paused = false;
+        self.finished = false;
+        self.reanchor();
+    }
+
+    fn register(&mut self, id: u64) -> Result<()> {
+        if id == 0 {
+            bail!("client id 0 is reserved; pick another");
+        }
+        if self.clients.iter().all(|c| c.id != id) {
+            self.clients.push(Client { id, last_seq: None, lockstep: None });
+        }
+        Ok(())
+    }
+
+    fn answer_requests(&mut self, ports: &Ports) {
+        loop {
+            let active = match ports.control.receive() {
+                Ok(Some(active)) => active,
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("cannot receive control requests: {e:?}");
+                    break;
+                }
+            };
+            let req = *active.payload();
+            let resp = self.control(&req, ports);
+            if let Err(e) = active.send_copy(resp) {
+                warn!("cannot answer a control request (client gone?): {e:?}");
+            }
+        }
+    }
+}
+
+fn path_arg(text: &str, what: &str) -> Result<PathBuf> {
+    if text.is_empty() {
+        bail!("{what} needs a file path in `text`");
+    }
+    Ok(PathBuf::from(text))
+}
+
+/// Installs the tracing subscriber: `RUST_LOG` filtering, and a Chrome trace if asked.
+fn init_tracing(chrome: Option<&Path>) -> Option<tracing_chrome::FlushGuard> {
+    use tracing_subscriber::prelude::*;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let fmt = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
+    let (chrome_layer, guard) = match chrome {
+        Some(path) => {
+            let (layer, guard) = tracing_chrome::ChromeLayerBuilder::new().file(path).include_args(true).build();
+            (Some(layer), Some(guard))
+        }
+        None => (None, None),
+    };
+    let _ = tracing_subscriber::registry().with(filter).with(fmt).with(chrome_layer).try_init();
+    // iceoryx2 filters before forwarding to tracing; warnings and errors are worth seeing.
+    set_log_level_from_env_or(LogLevel::Warn);
+    guard
+}
+
+/// Runs `sim-server serve` until a signal, a shutdown request, or `--until` with
+/// `--exit-at-until`.
+pub fn run(args: &ServeArgs) -> Result<ExitCode> {
+    let _trace = init_tracing(args.trace_chrome.as_deref());
+    if !(args.max_u.is_finite() && args.max_u > 0.0) {
+        bail!("--max-u must be a number > 0, got {}", args.max_u);
+    }
+    if args.hash_every == 0 {
+        bail!("--hash-every must be ≥ 1");
+    }
+    let external = args.target_control == TargetControl::External;
+    let extra: Vec<String> = if external { vec!["target_law=\"external\"".into()] } else { vec![] };
+    let sc = args.scenario.load(&extra)?;
+    let instance = Instance::new(&args.instance, args.prefix.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let stale = remove_stale_nodes(&instance.config)?;
+    if stale > 0 {
+        info!("removed the resources of {stale} dead node(s) in this prefix");
+    }
+    let world = sc.world()?;
+    let ports = Ports::open(&instance, world.model().n())?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("cannot create the wait set: {e:?}"))?;
+    let _wake_guard = waitset
+        .attach_notification(&ports.wake)
+        .map_err(|e| anyhow::anyhow!("cannot wait on the wake event: {e:?}"))?;
+
+    let mut journal = match &args.journal {
+        Some(path) => Some(JournalWriter::create(path, &sc.toml, args.hash_every)?),
+        None => None,
+    };
+    if let Some(j) = journal.as_mut() {
+        match &args.scenario.init {
+            Some(path) => {
+                let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.clone());
+                j.line(format_args!("init-file {} {} {:016x}", world.step_index(), path.display(), world.state_hash()))?
+            }
+            None => j.line(format_args!("init {}", world.step_index()))?,
+        }
+        j.line(format_args!("hash {} {:016x}", world.step_index(), world.state_hash()))?;
+    }
+
+    let mut s = Session {
+        world,
+        external,
+        max_u: args.max_u,
+        pace: args.pace,
+        paused: args.paused,
+        finished: false,
+        stop_at: None,
+        exit_at_until: args.exit_at_until,
+        clients: Vec::new(),
+        pending: BTreeMap::new(),
+        pending_len: 0,
+        epoch: 0,
+        overruns: 0,
+        last_applied: [LastApplied::default(); MAX_SOURCES],
+        journal,
+        hash_every: args.hash_every,
+        exit: None,
+        anchor: (Instant::now(), 0),
+        waiting_since: None,
+        times: StageTimes::default(),
+        publish_errors: 0,
+        sc,
+    };
+    s.finished = s.world.step_index() >= s.sc.until_step;
+    s.reanchor();
+    s.publish_now(&ports);
+    info!(
+        instance = %args.instance,
+        scenario = %s.sc.file.name,
+        n = s.world.model().n(),
+        pace = %s.pace,
+        "serving"
+    );
+
+    let mut housekeeping = Instant::now();
+    while s.exit.is_none() {
+        s.answer_requests(&ports);
+        s.take_commands(&ports);
+        if s.exit.is_some() {
+            break;
+        }
+        match s.next_action() {
+            Action::Step => {
+                s.advance(&ports);
+                if housekeeping.elapsed() >= HOUSEKEEPING {
+                    housekeeping = Instant::now();
+                    if ports.node.wait(Duration::ZERO).is_err() {
+                        s.exit = Some(Exit::Signal);
+                    }
+                    cleanup_dead(&ports);
+                }
+            }
+            Action::Wait(timeout) if timeout < PRECISE_SLEEP => {
+                // The wait set's timeout has millisecond granularity; a real-time deadline this
+                // close is met by a plain (nanosecond) sleep instead.
+                std::thread::sleep(timeout);
+            }
+            Action::Wait(timeout) => {
+                // A subscriber that connected while nothing was sent gets the history now.
+                ports.snapshots.update_connections().ok();
+                if let Some(j) = s.journal.as_mut() {
+                    let _ = j.flush();
+                }
+                let timeout = if s.pace == Pace::Lockstep { timeout } else { timeout - PRECISE_SLEEP / 2 };
+                let result = waitset.wait_and_process_once_with_timeout(
+                    |_| {
+                        // Consume the notifications, or the wait set fires again at once.
+                        let _ = ports.wake.try_wait(|_| {});
+                        CallbackProgression::Continue
+                    },
+                    timeout,
+                );
+                match result {
+                    Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+                        s.exit = Some(Exit::Signal)
+                    }
+                    Ok(_) => {}
+                    Err(e) => warn!("wait failed: {e:?}"),
+                }
+                if housekeeping.elapsed() >= IDLE_WAIT * 20 {
+                    housekeeping = Instant::now();
+                    cleanup_dead(&ports);
+                }
+            }
+        }
+    }
+
+    let exit = s.exit.clone().unwrap_or(Exit::Signal);
+    let reason = match &exit {
+        Exit::Signal => "signal".to_string(),
+        Exit::Requested => "shutdown request".to_string(),
+        Exit::Until => "--until reached".to_string(),
+        Exit::Aborted(why) => format!("abort: {why}"),
+    };
+    s.note(format_args!("exit: {reason}"));
+    if let Some(mut j) = s.journal.take() {
+        j.flush()?;
+    }
+    let m = Metrics::of(s.world.model().spec(), s.world.state());
+    println!(
+        "stopped ({reason}) at step {} (t = {}), d = {:.6e}, d_p = {:.6e}, hash {:016x}, realtime overruns {}",
+        s.world.step_index(),
+        s.world.time(),
+        m.d,
+        m.d_p,
+        s.world.state_hash(),
+        s.overruns
+    );
+    print!("{}", s.times.summary());
+    // The ports (and with them every iceoryx2 file of this node) go when this function returns.
+    Ok(match exit {
+        Exit::Aborted(_) => ExitCode::from(3),
+        _ => ExitCode::SUCCESS,
+    })
+}
+
+fn cleanup_dead(ports: &Ports) {
+    let state = ports.node.try_cleanup_dead_nodes();
+    if state.cleanups > 0 {
+        warn!("a client process died: removed {} dead node(s)", state.cleanups);
+    }
+}

@@ -1,0 +1,447 @@
+use sim_client::sim_protocol::{self, AckStatus, ControlKind, ControlRequest, ControlResponse};
+use sim_client::{ack_status, ClientError, Connection, Policy};
+use sim_core::{scenario, Scenario, Vec3, World};
+use spheretrack_tests::{bin, prefix_files, remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const INSTANCE: &str = "t";
+const WATCHDOG: Duration = Duration::from_secs(60);
+
+/// A server process in its own prefix and folder.
+struct Served {
+    dir: TestDir,
+    prefix: String,
+    server: ChildGuard,
+}
+
+impl Served {
+    fn start(test: &str, args: &[&str]) -> Self {
+        let dir = TestDir::new(test);
+        let prefix = unique_prefix(test);
+        remove_prefix(&prefix);
+        let server = spawn_server(&dir, &prefix, "server", args);
+        Served { dir, prefix, server }
+    }
+
+    fn connect(&self, id: u64) -> Connection {
+        Connection::connect(INSTANCE, Some(&self.prefix), id, Duration::from_secs(20)).expect("connect to the server")
+    }
+
+    fn journal(&self) -> String {
+        std::fs::read_to_string(self.dir.path("journal")).expect("the journal exists")
+    }
+
+    /// Waits for a clean exit, checks that it left no shared memory behind but iceoryx2's
+    /// per-prefix management file, and returns the complete journal.
+    fn stopped(&mut self) -> String {
+        let status = self.server.wait(WATCHDOG);
+        assert!(status.success(), "server exit {status}: {}", self.stderr());
+        let left = prefix_files(&self.prefix);
+        assert!(left.iter().all(|p| p.to_string_lossy().ends_with("global_mgmt")), "left behind: {left:?}");
+        self.journal()
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(self.dir.path("server.stderr")).unwrap_or_default()
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.server.child.kill();
+        let _ = self.server.child.wait();
+        remove_prefix(&self.prefix);
+    }
+}
+
+fn spawn_server(dir: &TestDir, prefix: &str, name: &str, args: &[&str]) -> ChildGuard {
+    let journal = dir.path("journal");
+    let mut all = vec!["serve", "--instance", INSTANCE, "--prefix", prefix, "--journal", journal.to_str().unwrap()];
+    all.extend_from_slice(args);
+    ChildGuard::spawn(dir, name, "sim-server", &all)
+}
+
+/// Polls the status until `done` holds (watchdog: fails rather than hangs).
+fn wait_status(conn: &mut Connection, what: &str, done: impl Fn(&ControlResponse) -> bool) -> ControlResponse {
+    let start = Instant::now();
+    loop {
+        let s = conn.simple(ControlKind::Status, 0).expect("status");
+        if done(&s) {
+            return s;
+        }
+        assert!(start.elapsed() < WATCHDOG, "watchdog: waiting for {what}, last status step {}", s.step);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn paused_at(conn: &mut Connection, step: u64) -> ControlResponse {
+    wait_status(conn, &format!("pause at step {step}"), |s| s.step == step && s.flags & sim_protocol::FLAG_PAUSED != 0)
+}
+
+fn headless(name: &str, overrides: &[&str]) -> World {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Scenario::parse(scenario::builtin(name).unwrap(), &o, None).unwrap().world().unwrap()
+}
+
+fn hash_lines(journal: &str) -> Vec<String> {
+    journal.lines().filter(|l| l.starts_with("hash ")).map(str::to_string).collect()
+}
+
+#[test]
+fn snapshots_match_a_headless_run_bit_for_bit() {
+    let served = Served::start("snapshots", &["--scenario", "paper-complete-exact", "--paused"]);
+    let mut conn = served.connect(1);
+    assert_eq!(conn.info().n, 6);
+    assert_eq!(conn.info().scenario(), "paper-complete-exact");
+    conn.simple(ControlKind::RunUntil, 500).unwrap();
+    paused_at(&mut conn, 500);
+    let snap = conn.next_snapshot(Duration::from_secs(10)).unwrap();
+    assert_eq!(snap.header.step, 500);
+
+    let mut world = headless("paper-complete-exact", &[]);
+    world.step_n(500);
+    assert_eq!(snap.header.state_hash, world.state_hash());
+    assert_eq!(snap.header.t, world.time());
+    assert_eq!(Vec3::from(snap.header.target_q), world.state().target.q);
+    for (i, a) in snap.agents.iter().enumerate() {
+        assert_eq!(Vec3::from(a.q), world.state().q[i], "agent {i} q");
+        assert_eq!(Vec3::from(a.p), world.state().p[i], "agent {i} p");
+    }
+    assert!(snap.header.publish_ns > 0 && snap.received_ns >= snap.header.publish_ns);
+}
+
+#[test]
+fn commands_apply_exactly_at_their_step_and_late_ones_are_refused() {
+    let mut served =
+        Served::start("commands", &["--scenario", "paper-complete-exact", "--target-control", "external", "--paused"]);
+    let mut conn = served.connect(7);
+    let (u1, u2) = ([0.5, 0.0, 0.5], [0.0, -0.4, 0.1]);
+    let s1 = conn.send_input(10, u1).unwrap();
+    let s2 = conn.send_input(20, u2).unwrap();
+    conn.simple(ControlKind::RunUntil, 30).unwrap();
+    paused_at(&mut conn, 30);
+    let mut seen = Vec::new();
+    let a1 = conn.wait_ack(s1, WATCHDOG, &mut seen).unwrap();
+    let a2 = conn.wait_ack(s2, WATCHDOG, &mut seen).unwrap();
+    assert_eq!((ack_status(&a1), a1.step), (Some(AckStatus::Applied), 10));
+    assert_eq!((ack_status(&a2), a2.step), (Some(AckStatus::Applied), 20));
+
+    let late = conn.send_input(29, u1).unwrap();
+    let a = conn.wait_ack(late, WATCHDOG, &mut seen).unwrap();
+    assert_eq!((ack_status(&a), a.step), (Some(AckStatus::Late), 30), "a command for a step that ran is refused");
+
+    let mut world = headless("paper-complete-exact", &["target_law=external"]);
+    world.step_n(10);
+    world.hold_input(Vec3::from(u1));
+    world.step_n(10);
+    world.hold_input(Vec3::from(u2));
+    world.step_n(10);
+    let snap = conn.next_snapshot(Duration::from_secs(10)).unwrap();
+    assert_eq!(snap.header.step, 30);
+    assert_eq!(snap.header.state_hash, world.state_hash(), "inputs held from exactly their steps on");
+    assert_eq!(snap.header.u, u2);
+    let last = snap.header.last_applied[0];
+    assert_eq!((last.client_id, last.seq, last.step), (7, s2, 20));
+    conn.simple(ControlKind::Shutdown, 0).unwrap();
+    drop(conn);
+    assert!(served.stopped().contains(&format!("\ninput 10 7 {s1} ")));
+}
+
+#[test]
+fn every_control_request_is_answered_and_garbage_is_refused() {
+    let mut served = Served::start("control", &["--scenario", "paper-practical", "--paused"]);
+    let mut conn = served.connect(3);
+    let info = conn.simple(ControlKind::Info, 0).unwrap();
+    assert_eq!((info.n, info.dt, info.params[1], info.params[2]), (6, 0.01, 4.0, 4.0));
+    assert_eq!(info.protocol_hash, sim_protocol::protocol_hash());
+    assert!(info.flags & sim_protocol::FLAG_PAUSED != 0);
+
+    conn.simple(ControlKind::Resume, 0).unwrap();
+    wait_status(&mut conn, "steps after resume", |s| s.step > 10 && s.flags & sim_protocol::FLAG_PAUSED == 0);
+    let paused = conn.simple(ControlKind::Pause, 0).unwrap();
+    let k = paused.step;
+    assert!(paused.flags & sim_protocol::FLAG_PAUSED != 0);
+    conn.simple(ControlKind::Step, 7).unwrap();
+    paused_at(&mut conn, k + 7);
+    conn.simple(ControlKind::RunUntil, k + 20).unwrap();
+    paused_at(&mut conn, k + 20);
+
+    let refused = |r: Result<ControlResponse, ClientError>, needle: &str| match r {
+        Err(ClientError::Refused { message, .. }) => {
+            assert!(message.contains(needle), "`{message}` should mention `{needle}`")
+        }
+        other => panic!("expected a refusal mentioning `{needle}`, got {other:?}"),
+    };
+    refused(conn.simple(ControlKind::Step, 0), "count");
+    refused(conn.simple(ControlKind::RunUntil, 1), "not after");
+    refused(conn.with_text(ControlKind::SetPace, "warp"), "lockstep");
+    refused(conn.with_text(ControlKind::SaveState, ""), "path");
+    let junk = served.dir.path("junk.bin");
+    std::fs::write(&junk, b"not a save file").unwrap();
+    refused(conn.with_text(ControlKind::RestoreState, junk.to_str().unwrap()), "not a spheretrack save file");
+    let mut garbage = ControlRequest::new(ControlKind::Status);
+    garbage.kind = 999;
+    refused(conn.control_ok(garbage, "garbage"), "unknown control request kind 999");
+    let mut bad_join = ControlRequest::new(ControlKind::Join).with_arg(100);
+    bad_join.client_id = 3;
+    bad_join.policy = 42;
+    refused(conn.control_ok(bad_join, "join"), "policy");
+    let mut leave = ControlRequest::new(ControlKind::Leave);
+    leave.client_id = 12345;
+    refused(conn.control_ok(leave, "leave"), "not registered");
+    let mut zero = ControlRequest::new(ControlKind::Register);
+    zero.client_id = 0;
+    refused(conn.control_ok(zero, "register"), "reserved");
+
+    let pace = conn.with_text(ControlKind::SetPace, "realtime:4").unwrap();
+    assert_eq!((pace.pace, pace.pace_factor), (sim_protocol::PACE_REALTIME, 4.0));
+    conn.join(Duration::from_millis(100), Policy::Hold).unwrap();
+    assert_eq!(conn.simple(ControlKind::Status, 0).unwrap().participants, 1);
+    conn.leave().unwrap();
+
+    let reset = conn.simple(ControlKind::Reset, 0).unwrap();
+    assert_eq!((reset.step, reset.epoch), (0, 1));
+    assert_eq!(reset.state_hash, headless("paper-practical", &[]).state_hash());
+
+    // Still alive and answering after all that.
+    assert_eq!(conn.simple(ControlKind::Status, 0).unwrap().step, 0);
+    conn.simple(ControlKind::Shutdown, 0).unwrap();
+    drop(conn);
+    served.stopped();
+}
+
+#[test]
+fn save_and_restore_continue_bit_identically_to_an_uninterrupted_run() {
+    let mut served = Served::start("saverestore", &["--scenario", "paper-complete-exact", "--paused"]);
+    let mut conn = served.connect(2);
+    conn.simple(ControlKind::RunUntil, 200).unwrap();
+    paused_at(&mut conn, 200);
+    let save = served.dir.path("state.bin");
+    conn.with_text(ControlKind::SaveState, save.to_str().unwrap()).unwrap();
+    conn.simple(ControlKind::RunUntil, 400).unwrap();
+    let uninterrupted = paused_at(&mut conn, 400).state_hash;
+    let restored = conn.with_text(ControlKind::RestoreState, save.to_str().unwrap()).unwrap();
+    assert_eq!(restored.step, 200);
+    conn.simple(ControlKind::RunUntil, 400).unwrap();
+    assert_eq!(paused_at(&mut conn, 400).state_hash, uninterrupted);
+    let mut world = headless("paper-complete-exact", &[]);
+    world.step_n(400);
+    assert_eq!(uninterrupted, world.state_hash());
+
+    conn.simple(ControlKind::Shutdown, 0).unwrap();
+    drop(conn);
+    let journal = served.stopped();
+    assert!(journal.contains("\nrestore 400 "), "the restore is journaled: {journal}");
+    // The journal names the save file, which is still there.
+    let (ok, out) = replay(&TestDir::new("saverestore_replay"), &journal);
+    assert!(ok && out.starts_with("identical"), "{out}");
+}
+
+/// Drives a lockstep server with the paper's law from this process; returns the journal.
+fn lockstep_run(test: &str) -> String {
+    let mut served = Served::start(
+        test,
+        &[
+            "--scenario",
+            "paper-complete-exact",
+            "--pace",
+            "lockstep",
+            "--target-control",
+            "external",
+            "--until",
+            "3",
+            "--exit-at-until",
+        ],
+    );
+    let mut conn = served.connect(11);
+    conn.join(Duration::from_secs(10), Policy::Abort).unwrap();
+    loop {
+        let snap = match conn.next_snapshot(Duration::from_secs(10)) {
+            Ok(s) => s,
+            Err(ClientError::Timeout { .. }) => break,
+            Err(e) => panic!("{e}"),
+        };
+        if snap.header.flags & sim_protocol::FLAG_FINISHED != 0 {
+            break;
+        }
+        let t = snap.header.t;
+        conn.send_input(snap.header.step, [0.5 * t.cos(), 0.5 * t.sin(), 0.5]).unwrap();
+    }
+    drop(conn);
+    served.stopped()
+}
+
+fn replay(dir: &TestDir, journal: &str) -> (bool, String) {
+    let path = dir.path("replay-journal");
+    std::fs::write(&path, journal).unwrap();
+    let out = run_with_watchdog(
+        Command::new(bin("sim-server")).args(["replay", "--journal", path.to_str().unwrap(), "--verify"]),
+        WATCHDOG,
+    );
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
+#[test]
+fn lockstep_runs_are_reproducible_and_replay_catches_a_tampered_journal() {
+    let a = lockstep_run("lockstep_a");
+    let b = lockstep_run("lockstep_b");
+    let (ha, hb) = (hash_lines(&a), hash_lines(&b));
+    assert_eq!(ha.len(), 301, "a hash for every step 0..=300");
+    assert_eq!(ha, hb, "two lockstep runs with the same driver give the same hashes");
+
+    let dir = TestDir::new("lockstep_replay");
+    let (ok, out) = replay(&dir, &a);
+    assert!(ok && out.starts_with("identical: 301 hashes"), "{out}");
+
+    // Change the input applied at step 100: the state at step 101 must differ.
+    let tampered: String = a
+        .lines()
+        .map(|l| {
+            if l.starts_with("input 100 ") {
+                let mut f: Vec<String> = l.split(' ').map(str::to_string).collect();
+                // A low mantissa bit of u would vanish below the state's rounding; flip one at ~1e-4.
+                let x = u64::from_str_radix(&f[4], 16).unwrap() ^ (1 << 38);
+                f[4] = format!("{x:016x}");
+                f.join(" ")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(tampered, a);
+    let (ok, out) = replay(&dir, &tampered);
+    assert!(!ok, "--verify must fail on a tampered journal");
+    assert!(out.starts_with("differs at step 101"), "{out}");
+}
+
+#[test]
+fn bad_commands_leave_the_state_hash_sequence_of_a_clean_run() {
+    let run = |test: &str, dirty: bool| {
+        let mut served = Served::start(
+            test,
+            &["--scenario", "paper-complete-exact", "--target-control", "external", "--paused", "--max-u", "10"],
+        );
+        let mut conn = served.connect(5);
+        let mut refusals = Vec::new();
+        let mut seen = Vec::new();
+        let good = [conn.send_input(10, [0.2, 0.1, 0.0]).unwrap(), conn.send_input(20, [0.0, 0.3, 0.1]).unwrap()];
+        if dirty {
+            let bad = [
+                (conn.send_input(15, [f64::NAN, 0.0, 0.0]).unwrap(), AckStatus::NonFinite),
+                (conn.send_input(16, [0.0, f64::INFINITY, 0.0]).unwrap(), AckStatus::NonFinite),
+                (conn.send_input(17, [1e9, 0.0, 0.0]).unwrap(), AckStatus::AboveBound),
+                (conn.send(77, 18, [0.0; 3]).unwrap(), AckStatus::BadKind),
+            ];
+            for (seq, want) in bad {
+                let a = conn.wait_ack(seq, WATCHDOG, &mut seen).unwrap();
+                assert_eq!(ack_status(&a), Some(want), "seq {seq}");
+                refusals.push(want);
+            }
+            let mut stranger = Connection::connect(INSTANCE, Some(&served.prefix), 0, WATCHDOG).unwrap();
+            stranger.send_input(12, [0.1, 0.1, 0.1]).unwrap();
+            let mut garbage = ControlRequest::new(ControlKind::Status);
+            garbage.kind = 0xdead;
+            assert!(stranger.control_ok(garbage, "garbage").is_err());
+        }
+        conn.simple(ControlKind::RunUntil, 50).unwrap();
+        paused_at(&mut conn, 50);
+        for seq in good {
+            assert_eq!(ack_status(&conn.wait_ack(seq, WATCHDOG, &mut seen).unwrap()), Some(AckStatus::Applied));
+        }
+        if dirty {
+            let late = conn.send_input(3, [0.1, 0.0, 0.0]).unwrap();
+            assert_eq!(ack_status(&conn.wait_ack(late, WATCHDOG, &mut seen).unwrap()), Some(AckStatus::Late));
+        }
+        conn.simple(ControlKind::Shutdown, 0).unwrap();
+        drop(conn);
+        hash_lines(&served.stopped())
+    };
+    let clean = run("clean", false);
+    let dirty = run("dirty", true);
+    assert_eq!(clean.len(), 51);
+    assert_eq!(clean, dirty);
+}
+
+#[test]
+fn sigterm_shuts_down_cleanly_and_flushes_the_journal() {
+    let mut served = Served::start("sigterm", &["--scenario", "paper-complete-exact", "--pace", "realtime"]);
+    let mut conn = served.connect(4);
+    wait_status(&mut conn, "a few steps", |s| s.step >= 5);
+    let files = prefix_files(&served.prefix);
+    assert!(files.len() > 1, "the server has shared memory: {files:?}");
+    // iceoryx2's per-prefix management segment is shared by design; the service data is not.
+    for f in files.iter().filter(|f| !f.to_string_lossy().ends_with("global_mgmt")) {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(f).unwrap().permissions().mode();
+        assert_eq!(mode & 0o077, 0, "{} is accessible to others: {mode:o}", f.display());
+    }
+    drop(conn);
+    served.server.signal(15);
+    let journal = served.stopped();
+    assert!(journal.trim_end().ends_with("exit: signal"), "journal tail: {}", &journal[journal.len() - 200..]);
+}
+
+#[test]
+fn a_killed_server_restarts_in_the_same_prefix_at_once() {
+    let mut served = Served::start("restart", &["--scenario", "paper-practical"]);
+    drop(served.connect(8));
+    served.server.signal(9);
+    served.server.wait(WATCHDOG);
+    assert!(prefix_files(&served.prefix).len() > 1, "SIGKILL leaves stale files behind");
+    served.server = spawn_server(&served.dir, &served.prefix, "server2", &["--scenario", "paper-practical"]);
+    let mut conn = served.connect(9);
+    wait_status(&mut conn, "the new server to step", |s| s.step > 0);
+    conn.simple(ControlKind::Shutdown, 0).unwrap();
+    drop(conn);
+    let prefix = served.prefix.clone();
+    let status = served.server.wait(WATCHDOG);
+    assert!(status.success());
+    // Nothing of the killed server is left once its successor exits cleanly.
+    let left = prefix_files(&prefix);
+    assert!(left.iter().all(|p| p.to_string_lossy().ends_with("global_mgmt")), "stale files: {left:?}");
+}
+
+#[test]
+fn a_silent_lockstep_participant_is_evicted_and_journaled() {
+    let mut served = Served::start(
+        "evict",
+        &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"],
+    );
+    let mut conn = served.connect(21);
+    let mut quiet = served.connect(22);
+    quiet.join(Duration::from_millis(200), Policy::Evict).unwrap();
+    conn.join(Duration::from_secs(30), Policy::Abort).unwrap();
+    drop(quiet); // joined, then never sends anything (as if it died)
+    for _ in 0..5 {
+        let snap = conn.next_snapshot(WATCHDOG).unwrap();
+        conn.send_done(snap.header.step).unwrap();
+    }
+    let s = wait_status(&mut conn, "five steps", |s| s.step >= 5);
+    assert_eq!(s.participants, 1);
+    conn.simple(ControlKind::Shutdown, 0).unwrap();
+    drop(conn);
+    let journal = served.stopped();
+    assert!(journal.contains("lockstep client 22 missed its deadline for step 0: policy evict"), "{journal}");
+    assert!(journal.contains("evicted lockstep client 22"));
+}
+
+#[test]
+fn bad_serve_flags_fail_with_a_message_naming_the_flag() {
+    for (args, needle) in [
+        (vec!["--pace", "warp"], "pace"),
+        (vec!["--max-u=-1"], "--max-u"),
+        (vec!["--instance", "a/b"], "--instance"),
+        (vec!["--set", "c_p=-1"], "c_p"),
+    ] {
+        let mut all = vec!["serve", "--scenario", "paper-complete-exact", "--prefix", "st_badflags_"];
+        all.extend_from_slice(&args);
+        let out = run_with_watchdog(Command::new(bin("sim-server")).args(&all), WATCHDOG);
+        assert!(!out.status.success(), "{args:?} must fail");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: `{err}` should name {needle}");
+    }
+    remove_prefix("st_badflags_");
+}
