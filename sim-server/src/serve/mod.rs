@@ -5,25 +5,24 @@
 //! the pace allows the next step. Nothing a client sends can make a step fail: commands and
 //! requests are validated before they touch the world, and refusals are answered with reasons.
 
+mod commands;
+mod control;
+mod ports;
+
+use ports::{cleanup_dead, remove_stale_nodes, Ports};
+
 use crate::config::ScenarioArgs;
-use crate::journal::{bits, JournalWriter};
+use crate::journal::JournalWriter;
 use crate::pace::Pace;
-use crate::savefile;
 use crate::stages::{Stage, StageTimes};
-use anyhow::{bail, Context, Result};
-use sim_core::{Metrics, Scenario, Vec3, World};
-use sim_protocol::iceoryx2::port::listener::Listener;
-use sim_protocol::iceoryx2::port::notifier::Notifier;
-use sim_protocol::iceoryx2::port::publisher::Publisher;
-use sim_protocol::iceoryx2::port::server::Server as RrServer;
-use sim_protocol::iceoryx2::port::subscriber::Subscriber;
+use anyhow::{bail, Result};
+use sim_core::{Metrics, Scenario, World};
 use sim_protocol::iceoryx2::port::update_connections::UpdateConnections;
 use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::waitset::WaitSetRunResult;
 use sim_protocol::{
-    AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance,
-    LastApplied, Side, SnapshotHeader, TargetCommand, TimeoutPolicy, FLAG_EXTERNAL, FLAG_FINISHED, FLAG_PAUSED,
-    MAX_SOURCES,
+    AgentState, Instance, LastApplied, SnapshotHeader, TargetCommand, TimeoutPolicy, FLAG_EXTERNAL, FLAG_FINISHED,
+    FLAG_PAUSED, MAX_SOURCES,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -97,82 +96,6 @@ struct Client {
     id: u64,
     last_seq: Option<u64>,
     lockstep: Option<Participant>,
-}
-
-/// The iceoryx2 ports of a server.
-struct Ports {
-    node: Node<ipc::Service>,
-    snapshots: Publisher<ipc::Service, [AgentState], SnapshotHeader>,
-    snapshot_event: Notifier<ipc::Service>,
-    commands: Subscriber<ipc::Service, TargetCommand, ()>,
-    acks: Publisher<ipc::Service, CommandAck, ()>,
-    control: RrServer<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    wake: Listener<ipc::Service>,
-}
-
-fn ipc_err(what: &str) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> anyhow::Error + '_ {
-    move |e| anyhow::anyhow!("{what}: {e}")
-}
-
-impl Ports {
-    fn open(instance: &Instance, n: usize) -> Result<Self> {
-        let node = instance.node("sim-server").map_err(ipc_err("cannot create the iceoryx2 node"))?;
-        let busy = |e: String| {
-            anyhow::anyhow!(
-                "{e}; is another sim-server serving --instance {} in this --prefix? Stop it or pick another instance",
-                instance.name
-            )
-        };
-        let snapshots = sim_protocol::snapshot_service(&node, instance, Side::Server)
-            .map_err(ipc_err("snapshot service"))?
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .max_loaned_samples(1)
-            .create()
-            .map_err(|e| busy(format!("snapshot publisher: {e:?}")))?;
-        let snapshot_event = sim_protocol::event_service(&node, instance, "snapshot", Side::Server)
-            .map_err(ipc_err("snapshot event service"))?
-            .notifier_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("snapshot notifier: {e:?}"))?;
-        let commands = sim_protocol::command_service(&node, instance, Side::Server)
-            .map_err(ipc_err("command service"))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("command subscriber: {e:?}"))?;
-        let acks = sim_protocol::ack_service(&node, instance, Side::Server)
-            .map_err(ipc_err("ack service"))?
-            .publisher_builder()
-            .create()
-            .map_err(|e| busy(format!("ack publisher: {e:?}")))?;
-        let control = sim_protocol::control_service(&node, instance, Side::Server)
-            .map_err(ipc_err("control service"))?
-            .server_builder()
-            .create()
-            .map_err(|e| busy(format!("control server: {e:?}")))?;
-        let wake = sim_protocol::event_service(&node, instance, "wake", Side::Server)
-            .map_err(ipc_err("wake event service"))?
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("wake listener: {e:?}"))?;
-        Ok(Ports { node, snapshots, snapshot_event, commands, acks, control, wake })
-    }
-}
-
-/// Removes what dead nodes of this prefix left behind (a server killed with SIGKILL, say), so a
-/// new server can start in the same prefix at once.
-fn remove_stale_nodes(config: &Config) -> Result<u64> {
-    let mut removed = 0;
-    Node::<ipc::Service>::list(config, |state| {
-        if let NodeState::Dead(view) = state {
-            if view.try_remove_stale_resources().is_ok() {
-                removed += 1;
-            }
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow::anyhow!("cannot list the iceoryx2 nodes of the prefix: {e:?}"))?;
-    Ok(removed)
 }
 
 /// Why the loop ended.
@@ -357,123 +280,6 @@ impl Session {
         }
     }
 
-    fn ack(&self, ports: &Ports, c: &TargetCommand, status: AckStatus, step: u64) {
-        let ack = CommandAck {
-            client_id: c.client_id,
-            seq: c.seq,
-            apply_at_step: c.apply_at_step,
-            step,
-            send_ns: c.send_ns,
-            status: status as u32,
-            _pad: 0,
-        };
-        if let Err(e) = ports.acks.send_copy(ack) {
-            warn!("cannot send an ack: {e:?}");
-        }
-    }
-
-    fn check(&self, c: &TargetCommand) -> Result<(), AckStatus> {
-        let kind = match c.kind {
-            k if k == CommandKind::Input as u32 => CommandKind::Input,
-            k if k == CommandKind::Done as u32 => CommandKind::Done,
-            _ => return Err(AckStatus::BadKind),
-        };
-        let client = self.clients.iter().find(|x| x.id == c.client_id).ok_or(AckStatus::UnknownClient)?;
-        if client.last_seq.is_some_and(|s| c.seq <= s) {
-            return Err(AckStatus::StaleSeq);
-        }
-        if kind == CommandKind::Input {
-            if !self.external {
-                return Err(AckStatus::BuiltinControl);
-            }
-            if !c.u.iter().all(|x| x.is_finite()) {
-                return Err(AckStatus::NonFinite);
-            }
-            let norm = c.u.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if norm > self.max_u {
-                return Err(AckStatus::AboveBound);
-            }
-        }
-        if c.apply_at_step < self.world.step_index() {
-            return Err(AckStatus::Late);
-        }
-        if self.pending_len >= MAX_PENDING {
-            return Err(AckStatus::QueueFull);
-        }
-        Ok(())
-    }
-
-    fn take_commands(&mut self, ports: &Ports) {
-        loop {
-            let c = match ports.commands.receive() {
-                Ok(Some(sample)) => *sample.payload(),
-                Ok(None) => break,
-                Err(e) => {
-                    warn!("cannot receive commands: {e:?}");
-                    break;
-                }
-            };
-            match self.check(&c) {
-                Err(status) => self.ack(ports, &c, status, self.world.step_index()),
-                Ok(()) => {
-                    if let Some(client) = self.client_mut(c.client_id) {
-                        client.last_seq = Some(c.seq);
-                        if let Some(p) = client.lockstep.as_mut() {
-                            p.ready_through = Some(p.ready_through.map_or(c.apply_at_step, |r| r.max(c.apply_at_step)));
-                        }
-                    }
-                    self.pending.entry(c.apply_at_step).or_default().push(c);
-                    self.pending_len += 1;
-                }
-            }
-        }
-    }
-
-    /// Applies the commands due at the current step: the highest (client id, seq) input wins.
-    fn apply_due(&mut self, ports: &Ports) {
-        let k = self.world.step_index();
-        let Some(cmds) = self.pending.remove(&k) else { return };
-        self.pending_len -= cmds.len();
-        let winner =
-            cmds.iter().filter(|c| c.kind == CommandKind::Input as u32).max_by_key(|c| (c.client_id, c.seq)).copied();
-        for c in &cmds {
-            let is_winner = winner.is_some_and(|w| w.client_id == c.client_id && w.seq == c.seq);
-            let status = if c.kind == CommandKind::Done as u32 || is_winner {
-                AckStatus::Applied
-            } else {
-                AckStatus::Superseded
-            };
-            if is_winner {
-                self.world.hold_input(Vec3::new(c.u[0], c.u[1], c.u[2]));
-                self.journal_line(format_args!(
-                    "input {k} {} {} {} {} {}",
-                    c.client_id,
-                    c.seq,
-                    bits(c.u[0]),
-                    bits(c.u[1]),
-                    bits(c.u[2])
-                ));
-                if let Some(slot) = self.clients.iter().position(|x| x.id == c.client_id).filter(|s| *s < MAX_SOURCES) {
-                    self.last_applied[slot] = LastApplied { client_id: c.client_id, seq: c.seq, step: k };
-                }
-            }
-            self.ack(ports, c, status, k);
-        }
-    }
-
-    fn drop_pending(&mut self, ports: &Ports) {
-        let pending = std::mem::take(&mut self.pending);
-        self.pending_len = 0;
-        for c in pending.values().flatten() {
-            self.ack(ports, c, AckStatus::Superseded, self.world.step_index());
-        }
-        for c in &mut self.clients {
-            if let Some(p) = c.lockstep.as_mut() {
-                p.ready_through = None;
-            }
-        }
-    }
-
     fn advance(&mut self, ports: &Ports) {
         let timed = |times: &mut StageTimes, stage: Stage, start: Instant| {
             times.record(stage, start.elapsed().as_nanos() as u64);
@@ -562,213 +368,27 @@ impl Session {
         let hash = self.world.state_hash();
         self.publish(ports, hash);
     }
-
-    fn respond(&self, ok: bool, message: &str) -> ControlResponse {
-        let spec = self.sc.model.spec();
-        let (pace, pace_factor) = self.pace.wire();
-        ControlResponse {
-            ok: ok as u32,
-            schema: sim_protocol::SCHEMA_VERSION,
-            step: self.world.step_index(),
-            t: self.world.time(),
-            state_hash: self.world.state_hash(),
-            flags: self.flags(),
-            pace,
-            pace_factor,
-            overruns: self.overruns,
-            participants: self.participants().count() as u64,
-            epoch: self.epoch,
-            n: spec.n as u64,
-            dt: self.world.dt(),
-            params: [spec.sigma, spec.c_q, spec.c_p, spec.psi, spec.k0],
-            protocol_hash: sim_protocol::protocol_hash(),
-            scenario: sim_protocol::encode_text_lossy(&self.sc.file.name),
-            message: sim_protocol::encode_text_lossy(message),
-        }
-    }
-
-    fn control(&mut self, req: &ControlRequest, ports: &Ports) -> ControlResponse {
-        match self.try_control(req, ports) {
-            Ok(msg) => self.respond(true, &msg),
-            Err(e) => self.respond(false, &format!("{e:#}")),
-        }
-    }
-
-    fn try_control(&mut self, req: &ControlRequest, ports: &Ports) -> Result<String> {
-        let Some(kind) = ControlKind::from_u32(req.kind) else {
-            bail!("unknown control request kind {} (see sim_protocol::ControlKind)", req.kind);
-        };
-        let text = sim_protocol::decode_text(&req.text);
-        let k = self.world.step_index();
-        Ok(match kind {
-            ControlKind::Status | ControlKind::Info => "ok".into(),
-            ControlKind::Pause => {
-                self.paused = true;
-                self.note(format_args!("paused by request"));
-                format!("paused at step {k}")
-            }
-            ControlKind::Resume => {
-                if self.finished {
-                    bail!("the run reached --until at step {k}; use step or run-until to go on");
-                }
-                self.paused = false;
-                self.stop_at = None;
-                self.reanchor();
-                self.note(format_args!("resumed by request"));
-                format!("resumed at step {k}")
-            }
-            ControlKind::Step => {
-                if req.arg == 0 {
-                    bail!("step needs a count ≥ 1 in `arg`");
-                }
-                self.run_to(k.saturating_add(req.arg));
-                format!("running {} steps from step {k}", req.arg)
-            }
-            ControlKind::RunUntil => {
-                if req.arg <= k {
-                    bail!("run-until step {} is not after the current step {k}", req.arg);
-                }
-                self.run_to(req.arg);
-                format!("running until step {}", req.arg)
-            }
-            ControlKind::Reset => {
-                self.drop_pending(ports);
-                self.world = self.sc.world()?;
-                self.epoch += 1;
-                self.finished = false;
-                self.reanchor();
-                let (new_step, hash) = (self.world.step_index(), self.world.state_hash());
-                self.journal_line(format_args!("reset {k}"));
-                self.journal_line(format_args!("hash {new_step} {hash:016x}"));
-                self.publish_now(ports);
-                format!("reset to step {new_step}")
-            }
-            ControlKind::SaveState => {
-                let path = path_arg(&text, "save-state")?;
-                savefile::save(&self.world, &path)?;
-                self.note(format_args!("saved the state to {}", path.display()));
-                format!("saved step {k} to {}", path.display())
-            }
-            ControlKind::RestoreState => {
-                let path = path_arg(&text, "restore-state")?;
-                if path.to_str().is_none_or(|p| p.contains(char::is_whitespace)) {
-                    bail!("restore-state: the path must be UTF-8 without spaces (it is journaled as one word)");
-                }
-                let saved = savefile::load(&path, self.world.model().n())?;
-                self.drop_pending(ports);
-                self.world.restore(saved.state, saved.step, saved.held)?;
-                self.epoch += 1;
-                self.finished = false;
-                self.reanchor();
-                let (new_step, hash) = (self.world.step_index(), self.world.state_hash());
-                self.journal_line(format_args!("restore {k} {} {new_step} {hash:016x}", path.display()));
-                self.publish_now(ports);
-                format!("restored step {new_step} from {}", path.display())
-            }
-            ControlKind::SetPace => {
-                let pace = Pace::parse(&text)?;
-                self.pace = pace;
-                self.reanchor();
-                self.note(format_args!("pace set to {pace}"));
-                format!("pace {}", self.pace)
-            }
-            ControlKind::Shutdown => {
-                self.exit = Some(Exit::Requested);
-                "shutting down".into()
-            }
-            ControlKind::Register => {
-                self.register(req.client_id)?;
-                format!("client {} registered", req.client_id)
-            }
-            ControlKind::Join => {
-                let policy = TimeoutPolicy::from_u32(req.policy).with_context(|| {
-                    format!("join: unknown timeout policy {} (0 hold, 1 pause, 2 evict, 3 abort)", req.policy)
-                })?;
-                if req.arg == 0 {
-                    bail!("join: the deadline `arg` must be ≥ 1 ms");
-                }
-                self.register(req.client_id)?;
-                let client = self.client_mut(req.client_id).expect("just registered");
-                client.lockstep =
-                    Some(Participant { deadline: Duration::from_millis(req.arg), policy, ready_through: None });
-                self.note(format_args!(
-                    "lockstep client {} joined (deadline {} ms, policy {})",
-                    req.client_id,
-                    req.arg,
-                    policy.name()
-                ));
-                format!("client {} joined lockstep", req.client_id)
-            }
-            ControlKind::Leave => {
-                let Some(client) = self.client_mut(req.client_id) else {
-                    bail!("leave: client {} is not registered", req.client_id);
-                };
-                client.lockstep = None;
-                self.note(format_args!("lockstep client {} left", req.client_id));
-                format!("client {} left lockstep", req.client_id)
-            }
-        })
-    }
-
-    fn run_to(&mut self, step: u64) {
-        self.stop_at = Some(step);
-        self.paused = false;
-        self.finished = false;
-        self.reanchor();
-    }
-
-    fn register(&mut self, id: u64) -> Result<()> {
-        if id == 0 {
-            bail!("client id 0 is reserved; pick another");
-        }
-        if self.clients.iter().all(|c| c.id != id) {
-            self.clients.push(Client { id, last_seq: None, lockstep: None });
-        }
-        Ok(())
-    }
-
-    fn answer_requests(&mut self, ports: &Ports) {
-        loop {
-            let active = match ports.control.receive() {
-                Ok(Some(active)) => active,
-                Ok(None) => break,
-                Err(e) => {
-                    warn!("cannot receive control requests: {e:?}");
-                    break;
-                }
-            };
-            let req = *active.payload();
-            let resp = self.control(&req, ports);
-            if let Err(e) = active.send_copy(resp) {
-                warn!("cannot answer a control request (client gone?): {e:?}");
-            }
-        }
-    }
 }
 
-fn path_arg(text: &str, what: &str) -> Result<PathBuf> {
-    if text.is_empty() {
-        bail!("{what} needs a file path in `text`");
-    }
-    Ok(PathBuf::from(text))
-}
-
-/// Installs the tracing subscriber: `RUST_LOG` filtering, and a Chrome trace if asked.
+/// Installs the tracing subscriber: `RUST_LOG` filters the log on stderr; a Chrome trace, if
+/// asked for, records the hot loop's stage spans (debug level) whatever `RUST_LOG` says.
 fn init_tracing(chrome: Option<&Path>) -> Option<tracing_chrome::FlushGuard> {
+    use tracing_subscriber::filter::LevelFilter;
     use tracing_subscriber::prelude::*;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let fmt = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_filter(filter);
     let (chrome_layer, guard) = match chrome {
         Some(path) => {
             let (layer, guard) = tracing_chrome::ChromeLayerBuilder::new().file(path).include_args(true).build();
-            (Some(layer), Some(guard))
+            (Some(layer.with_filter(LevelFilter::DEBUG)), Some(guard))
         }
         None => (None, None),
     };
-    let _ = tracing_subscriber::registry().with(filter).with(fmt).with(chrome_layer).try_init();
+    let _ = tracing_subscriber::registry().with(fmt).with(chrome_layer).try_init();
     // iceoryx2 filters before forwarding to tracing; warnings and errors are worth seeing.
     set_log_level_from_env_or(LogLevel::Warn);
     guard
@@ -931,11 +551,4 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         Exit::Aborted(_) => ExitCode::from(3),
         _ => ExitCode::SUCCESS,
     })
-}
-
-fn cleanup_dead(ports: &Ports) {
-    let state = ports.node.try_cleanup_dead_nodes();
-    if state.cleanups > 0 {
-        warn!("a client process died: removed {} dead node(s)", state.cleanups);
-    }
 }
