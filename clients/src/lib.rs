@@ -362,3 +362,101 @@ impl Connection {
 pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
     AckStatus::from_u32(ack.status)
 }
+
+impl Snapshot {
+    /// The snapshot as a sim-core [`State`](sim_core::State), moving frame included, so the
+    /// diagnostics of `sim-server run` can be computed from it.
+    pub fn to_state(&self) -> sim_core::State {
+        let v = |a: [f64; 3]| sim_core::Vec3::new(a[0], a[1], a[2]);
+        let h = &self.header;
+        let f = h.frame;
+        sim_core::State {
+            target: sim_core::Body { q: v(h.target_q), p: v(h.target_p) },
+            q: self.agents.iter().map(|a| v(a.q)).collect(),
+            p: self.agents.iter().map(|a| v(a.p)).collect(),
+            frame: [v([f[0], f[1], f[2]]), v([f[3], f[4], f[5]]), v([f[6], f[7], f[8]])],
+            dissipated: h.dissipated,
+            anchor: v(h.anchor),
+        }
+    }
+
+    /// Whether the server reached its `--until`.
+    pub fn finished(&self) -> bool {
+        self.header.flags & sim_protocol::FLAG_FINISHED != 0
+    }
+}
+
+/// The server's model parameters as a [`sim_core::ModelSpec`] (for diagnostics and predictions;
+/// the cooperation is reported as the mean field, the target law as periodic with the server's a).
+pub fn model_spec(info: &ControlResponse) -> sim_core::ModelSpec {
+    use sim_core::{ControlLaw, Cooperation, Geometry, TargetLaw};
+    let p = info.params;
+    sim_core::ModelSpec {
+        geometry: if info.model == sim_protocol::MODEL_FLAT { Geometry::Flat } else { Geometry::Sphere },
+        n: info.n as usize,
+        sigma: p[0],
+        cooperation: Cooperation::MeanField,
+        c_q: p[1],
+        c_p: p[2],
+        psi: p[3],
+        k0: p[4],
+        law: match info.law {
+            sim_protocol::LAW_PAPER => ControlLaw::Paper,
+            sim_protocol::LAW_EXACT => ControlLaw::Exact,
+            sim_protocol::LAW_TARGET => ControlLaw::MatchTarget,
+            _ => ControlLaw::None,
+        },
+        target_law: TargetLaw::Periodic { a: p[5] },
+    }
+}
+
+/// The flags every client binary takes to find its server.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ConnectArgs {
+    /// The server's instance.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// The server's iceoryx2 prefix.
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Seconds to wait for the server at start, and for each snapshot afterwards: a dead or
+    /// stalled server is reported after this long.
+    #[arg(long, default_value = "5", value_name = "SECONDS")]
+    pub timeout: f64,
+}
+
+impl ConnectArgs {
+    /// The timeout as a duration.
+    pub fn timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.timeout.clamp(0.001, 86_400.0))
+    }
+
+    /// Connects as `client_id`.
+    pub fn connect(&self, client_id: u64) -> Result<Connection, ClientError> {
+        Connection::connect(&self.instance, self.prefix.as_deref(), client_id, self.timeout())
+    }
+}
+
+/// A lockstep deadline and what the server does when it passes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LockstepArgs {
+    /// Join the server's lockstep: it waits for this client every step.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// How long the server waits for this client each step.
+    #[arg(long, default_value_t = 2000, value_name = "MS")]
+    pub deadline_ms: u64,
+    /// What the server does when the deadline passes: hold, pause, evict or abort.
+    #[arg(long, default_value = "evict", value_parser = |s: &str| Policy::from_name(s).ok_or(format!("policy `{s}`: use hold, pause, evict or abort")))]
+    pub policy: Policy,
+}
+
+impl LockstepArgs {
+    /// Joins if `--lockstep` was given.
+    pub fn join_if_asked(&self, conn: &mut Connection) -> Result<(), ClientError> {
+        if self.lockstep {
+            conn.join(Duration::from_millis(self.deadline_ms.max(1)), self.policy)?;
+        }
+        Ok(())
+    }
+}

@@ -31,9 +31,9 @@ pub mod geometry;
 pub mod init;
 pub mod integrator;
 pub mod model;
+pub mod records;
 pub mod scenario;
 pub mod state;
-pub mod states_csv;
 pub mod world;
 
 pub use diagnostics::{fit_decay_rate, DecayFit, Metrics, Prediction};

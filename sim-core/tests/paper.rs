@@ -1,8 +1,8 @@
 //! What the paper proves and MODEL.md specifies, checked on the built-in scenarios.
 
 use sim_core::geometry::{cross, dot};
+use sim_core::records;
 use sim_core::scenario::{self, ExternalInit};
-use sim_core::states_csv;
 use sim_core::{
     fit_decay_rate, Body, InitialMode, Metrics, Model, ModelSpec, Prediction, Scenario, State, Vec3, World,
 };
@@ -230,16 +230,16 @@ fn constant_kernel_and_cucker_smale_with_beta_zero_give_identical_bits() {
 }
 
 #[test]
-fn a_run_split_in_two_halves_through_a_states_csv_equals_the_run_in_one_piece() {
+fn a_run_split_in_two_halves_through_a_records_equals_the_run_in_one_piece() {
     let sc = scenario("paper-complete-exact", &[]);
     let mut whole = sc.world().unwrap();
     whole.step_n(3000);
 
     let mut first = sc.world().unwrap();
     first.step_n(1500);
-    let mut csv = format!("{}\n", states_csv::HEADER);
-    states_csv::write_rows(&mut csv, first.step_index(), first.time(), first.state());
-    let rec = states_csv::read_step(&csv, None).unwrap();
+    let mut csv = format!("{}\n", records::STATES_HEADER);
+    records::write_state_rows(&mut csv, first.step_index(), first.time(), first.state());
+    let rec = records::read_step(&csv, None).unwrap();
     let init = ExternalInit { step: rec.step, target: rec.target, agents: rec.agents };
     let resumed = Scenario::parse(scenario::builtin("paper-complete-exact").unwrap(), &[], Some(init)).unwrap();
     let mut second = resumed.world().unwrap();

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use sim_core::scenario::{self, ExternalInit};
-use sim_core::{states_csv, Scenario};
+use sim_core::{records, Scenario};
 use std::path::{Path, PathBuf};
 
 /// Where the scenario comes from and what overrides it.
@@ -63,6 +63,6 @@ pub fn scenario_text(name_or_path: &str) -> Result<String> {
 
 fn read_init(path: &Path, step: Option<u64>) -> Result<ExternalInit> {
     let text = std::fs::read_to_string(path).with_context(|| format!("--init: cannot read {}", path.display()))?;
-    let rec = states_csv::read_step(&text, step).with_context(|| format!("--init {}", path.display()))?;
+    let rec = records::read_step(&text, step).with_context(|| format!("--init {}", path.display()))?;
     Ok(ExternalInit { step: rec.step, target: rec.target, agents: rec.agents })
 }

@@ -4,7 +4,7 @@
 use crate::config::ScenarioArgs;
 use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
-use sim_core::states_csv::{self, Exact};
+use sim_core::records;
 use sim_core::{fit_decay_rate, Metrics, Prediction, World};
 use std::fmt::Write as _;
 use std::io::Write;
@@ -27,24 +27,6 @@ pub struct RunArgs {
     /// Never draw a progress bar.
     #[arg(long)]
     quiet: bool,
-}
-
-/// The header of the metrics CSV.
-pub fn metrics_header() -> String {
-    let mut h = String::from("step,t");
-    for c in Metrics::COLUMNS {
-        h.push(',');
-        h.push_str(c);
-    }
-    h
-}
-
-fn metrics_row(out: &mut String, step: u64, t: f64, m: &Metrics) {
-    let _ = write!(out, "{step},{}", Exact(t));
-    for v in m.values() {
-        let _ = write!(out, ",{}", Exact(v));
-    }
-    out.push('\n');
 }
 
 struct Sink {
@@ -83,8 +65,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if sc.until_step < start {
         bail!("--until: the run resumes at step {start} (t = {}), after the end time", world.time());
     }
-    let mut metrics = args.metrics.as_ref().map(|p| Sink::create(p, &metrics_header(), "--metrics")).transpose()?;
-    let mut states = args.states.as_ref().map(|p| Sink::create(p, states_csv::HEADER, "--states")).transpose()?;
+    let mut metrics =
+        args.metrics.as_ref().map(|p| Sink::create(p, &records::metrics_header(), "--metrics")).transpose()?;
+    let mut states = args.states.as_ref().map(|p| Sink::create(p, records::STATES_HEADER, "--states")).transpose()?;
 
     let spec = world.model().spec().clone();
     let initial = Metrics::of(&spec, world.state());
@@ -97,13 +80,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
         let m = Metrics::of(&spec, world.state());
         samples.push((t, m.d));
         if let Some(sink) = metrics.as_mut() {
-            metrics_row(&mut sink.buf, step, t, &m);
+            records::write_metrics_row(&mut sink.buf, step, t, &m);
             if sink.buf.len() > 1 << 16 {
                 sink.flush_buf()?;
             }
         }
         if let Some(sink) = states.as_mut() {
-            states_csv::write_rows(&mut sink.buf, step, t, world.state());
+            records::write_state_rows(&mut sink.buf, step, t, world.state());
             if sink.buf.len() > 1 << 16 {
                 sink.flush_buf()?;
             }

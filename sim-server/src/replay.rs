@@ -4,7 +4,7 @@ use crate::journal::{Entry, Journal};
 use crate::savefile;
 use anyhow::{bail, Context, Result};
 use sim_core::scenario::ExternalInit;
-use sim_core::{states_csv, Scenario, World};
+use sim_core::{records, Scenario, World};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -45,7 +45,7 @@ pub fn replay_journal(journal: &Journal) -> Result<Verdict> {
         Some(Entry::InitFile { step, path, hash }) => {
             let text =
                 std::fs::read_to_string(path).with_context(|| format!("journal init file {}", path.display()))?;
-            let rec = states_csv::read_step(&text, Some(*step))?;
+            let rec = records::read_step(&text, Some(*step))?;
             Some((ExternalInit { step: rec.step, target: rec.target, agents: rec.agents }, *hash))
         }
         _ => bail!("journal: the first entry must be `init` or `init-file`"),

@@ -64,7 +64,7 @@ fn metrics_and_states_files_have_the_documented_format() {
 }
 
 #[test]
-fn a_run_continued_from_its_states_csv_matches_the_run_in_one_piece() {
+fn a_run_continued_from_its_records_matches_the_run_in_one_piece() {
     let dir = TestDir::new("continue");
     let (half, whole, rest) = (dir.path("half.csv"), dir.path("whole.csv"), dir.path("rest.csv"));
     let p = |x: &std::path::PathBuf| x.to_str().unwrap().to_string();

@@ -94,6 +94,12 @@ pub struct SnapshotHeader {
     pub u: [f64; 3],
     /// The last applied command of each source, in registration order.
     pub last_applied: [LastApplied; MAX_SOURCES],
+    /// The moving frame S of Section 5.1, columns one after the other (a diagnostic).
+    pub frame: [f64; 9],
+    /// The target's position in the moving frame, x_γ.
+    pub anchor: [f64; 3],
+    /// `∫ 2 c_p E_k dt` so far.
+    pub dissipated: f64,
 }
 
 /// What a [`TargetCommand`] carries.
@@ -348,6 +354,19 @@ pub const PACE_REALTIME: u32 = 1;
 /// Lockstep with the participants.
 pub const PACE_LOCKSTEP: u32 = 2;
 
+/// The model on the unit sphere.
+pub const MODEL_SPHERE: u32 = 0;
+/// The flat comparison model.
+pub const MODEL_FLAT: u32 = 1;
+/// Agents' law `none`.
+pub const LAW_NONE: u32 = 0;
+/// Agents' law `paper` (U1 as printed).
+pub const LAW_PAPER: u32 = 1;
+/// Agents' law `exact` (U1 corrected).
+pub const LAW_EXACT: u32 = 2;
+/// Flat agents' law `target` (u_i = u_γ).
+pub const LAW_TARGET: u32 = 3;
+
 /// The answer to a control request: the outcome, the status, and the static run information.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("spheretrack::ControlResponse")]
@@ -379,8 +398,12 @@ pub struct ControlResponse {
     pub n: u64,
     /// dt.
     pub dt: f64,
-    /// σ, c_q, c_p, ψ, k0 of the scenario.
-    pub params: [f64; 5],
+    /// σ, c_q, c_p, ψ, k0, a (the periodic target law's amplitude) of the scenario.
+    pub params: [f64; 6],
+    /// [`MODEL_SPHERE`] or [`MODEL_FLAT`].
+    pub model: u32,
+    /// [`LAW_NONE`], [`LAW_PAPER`], [`LAW_EXACT`] or [`LAW_TARGET`].
+    pub law: u32,
     /// [`protocol_hash`] of the server's build.
     pub protocol_hash: u64,
     /// The scenario's name (NUL-padded).
@@ -405,7 +428,9 @@ impl Default for ControlResponse {
             epoch: 0,
             n: 0,
             dt: 0.0,
-            params: [0.0; 5],
+            params: [0.0; 6],
+            model: 0,
+            law: 0,
             protocol_hash: 0,
             scenario: [0; 64],
             message: [0; TEXT_LEN],

@@ -27,7 +27,17 @@ impl Session {
             epoch: self.epoch,
             n: spec.n as u64,
             dt: self.world.dt(),
-            params: [spec.sigma, spec.c_q, spec.c_p, spec.psi, spec.k0],
+            params: [spec.sigma, spec.c_q, spec.c_p, spec.psi, spec.k0, self.sc.file.a],
+            model: match spec.geometry {
+                sim_core::Geometry::Sphere => sim_protocol::MODEL_SPHERE,
+                sim_core::Geometry::Flat => sim_protocol::MODEL_FLAT,
+            },
+            law: match spec.law {
+                sim_core::ControlLaw::None => sim_protocol::LAW_NONE,
+                sim_core::ControlLaw::Paper => sim_protocol::LAW_PAPER,
+                sim_core::ControlLaw::Exact => sim_protocol::LAW_EXACT,
+                sim_core::ControlLaw::MatchTarget => sim_protocol::LAW_TARGET,
+            },
             protocol_hash: sim_protocol::protocol_hash(),
             scenario: sim_protocol::encode_text_lossy(&self.sc.file.name),
             message: sim_protocol::encode_text_lossy(message),

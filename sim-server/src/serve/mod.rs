@@ -347,6 +347,19 @@ impl Session {
             target_p: st.target.p.into(),
             u: u.into(),
             last_applied: self.last_applied,
+            frame: [
+                st.frame[0].x,
+                st.frame[0].y,
+                st.frame[0].z,
+                st.frame[1].x,
+                st.frame[1].y,
+                st.frame[1].z,
+                st.frame[2].x,
+                st.frame[2].y,
+                st.frame[2].z,
+            ],
+            anchor: st.anchor.into(),
+            dissipated: st.dissipated,
         };
         let result = ports.snapshots.loan_slice_uninit(st.n()).map_err(|e| format!("{e:?}")).and_then(|mut sample| {
             *sample.user_header_mut() = header;

@@ -1,21 +1,26 @@
-//! The states CSV format `step,t,body,qx,qy,qz,px,py,pz` (text only; callers do the file IO).
+//! The recording formats shared by `sim-server run` and `sim-monitor` (text only; callers do the
+//! file IO):
 //!
-//! `body` is `target` or the agent index from 0. Every f64 is printed with Rust's shortest
-//! round-trip formatting, so a row parses back to the same bits.
+//! - states: `step,t,body,qx,qy,qz,px,py,pz`, `body` being `target` or the agent index from 0;
+//! - metrics: `step,t,` then [`Metrics::COLUMNS`].
+//!
+//! Every f64 is printed with Rust's shortest round-trip formatting, so it parses back to the same
+//! bits.
 
+use crate::diagnostics::Metrics;
 use crate::geometry::Vec3;
 use crate::state::{Body, State};
 use std::fmt::Write as _;
 use thiserror::Error;
 
 /// The header line.
-pub const HEADER: &str = "step,t,body,qx,qy,qz,px,py,pz";
+pub const STATES_HEADER: &str = "step,t,body,qx,qy,qz,px,py,pz";
 
 /// A states CSV that cannot be read.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum StatesCsvError {
-    /// The first line is not [`HEADER`].
-    #[error("line 1: expected the header `{HEADER}`")]
+    /// The first line is not [`STATES_HEADER`].
+    #[error("line 1: expected the header `{STATES_HEADER}`")]
     Header,
     /// A row that does not parse.
     #[error("line {line}: {reason}")]
@@ -56,8 +61,27 @@ impl std::fmt::Display for Exact {
     }
 }
 
+/// The header line of the metrics CSV.
+pub fn metrics_header() -> String {
+    let mut h = String::from("step,t");
+    for c in Metrics::COLUMNS {
+        h.push(',');
+        h.push_str(c);
+    }
+    h
+}
+
+/// Appends one metrics row.
+pub fn write_metrics_row(out: &mut String, step: u64, t: f64, m: &Metrics) {
+    let _ = write!(out, "{step},{}", Exact(t));
+    for v in m.values() {
+        let _ = write!(out, ",{}", Exact(v));
+    }
+    out.push('\n');
+}
+
 /// Appends the rows of one step (target first, then agents in index order) to `out`.
-pub fn write_rows(out: &mut String, step: u64, t: f64, state: &State) {
+pub fn write_state_rows(out: &mut String, step: u64, t: f64, state: &State) {
     let mut row = |body: &dyn std::fmt::Display, q: &Vec3, p: &Vec3| {
         let e = Exact;
         let _ =
@@ -84,7 +108,7 @@ pub struct RecordedStep {
 pub fn read_step(text: &str, step: Option<u64>) -> Result<RecordedStep, StatesCsvError> {
     let mut lines = text.lines().enumerate();
     match lines.next() {
-        Some((_, h)) if h.trim() == HEADER => {}
+        Some((_, h)) if h.trim() == STATES_HEADER => {}
         _ => return Err(StatesCsvError::Header),
     }
     let mut chosen: Option<u64> = step;

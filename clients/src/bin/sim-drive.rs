@@ -1,0 +1,148 @@
+//! `sim-drive`: an external target controller. Reads snapshot k, sends `u_γ(t_k)` for step k.
+#![allow(clippy::print_stdout, reason = "a command-line program prints its results")]
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use sim_client::sim_protocol::{self, AckStatus};
+use sim_client::{ack_status, ClientError, ConnectArgs, LockstepArgs};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Drive the target of a `sim-server serve --target-control external`.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(flatten)]
+    connect: ConnectArgs,
+    #[command(flatten)]
+    lockstep: LockstepArgs,
+    /// This controller's client id.
+    #[arg(long, default_value_t = 1)]
+    id: u64,
+    /// `paper` (a (cos t, sin t, 1), the scenarios' own law), `constant` or `schedule`.
+    #[arg(long, default_value = "paper")]
+    law: String,
+    /// The amplitude of `paper` (default: the server's scenario's a).
+    #[arg(long)]
+    a: Option<f64>,
+    /// The input of `constant`, as `ux,uy,uz`.
+    #[arg(long, value_name = "UX,UY,UZ")]
+    u: Option<String>,
+    /// The CSV of `schedule`: header `t,ux,uy,uz`, the input held from each row's t on.
+    #[arg(long, value_name = "FILE.csv")]
+    schedule: Option<PathBuf>,
+    /// Stop after this simulated time (default: when the server reaches its --until).
+    #[arg(long, value_name = "T")]
+    until: Option<f64>,
+}
+
+enum Law {
+    Periodic(f64),
+    Constant([f64; 3]),
+    Schedule(Vec<(f64, [f64; 3])>),
+}
+
+impl Law {
+    fn at(&self, t: f64) -> [f64; 3] {
+        match self {
+            Law::Periodic(a) => [a * t.cos(), a * t.sin(), *a],
+            Law::Constant(u) => *u,
+            Law::Schedule(rows) => {
+                let i = rows.partition_point(|(t0, _)| *t0 <= t);
+                rows[i.saturating_sub(1)].1
+            }
+        }
+    }
+}
+
+fn triple(s: &str, what: &str) -> Result<[f64; 3]> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{what}: `{s}` is not three numbers"))?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|x| x.is_finite()) => Ok([*x, *y, *z]),
+        _ => bail!("{what}: `{s}` must be three finite numbers ux,uy,uz"),
+    }
+}
+
+fn read_schedule(path: &PathBuf) -> Result<Vec<(f64, [f64; 3])>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("--schedule: cannot read {}", path.display()))?;
+    let mut lines = text.lines().enumerate();
+    match lines.next() {
+        Some((_, h)) if h.trim() == "t,ux,uy,uz" => {}
+        _ => bail!("--schedule {}: the header must be `t,ux,uy,uz`", path.display()),
+    }
+    let mut rows: Vec<(f64, [f64; 3])> = Vec::new();
+    for (i, line) in lines.filter(|(_, l)| !l.trim().is_empty()) {
+        let (t, u) = line.split_once(',').with_context(|| format!("--schedule line {}: expected t,ux,uy,uz", i + 1))?;
+        let t: f64 = t.trim().parse().with_context(|| format!("--schedule line {}: `{t}` is not a time", i + 1))?;
+        if rows.last().is_some_and(|(t0, _)| t <= *t0) || !t.is_finite() {
+            bail!("--schedule line {}: times must be finite and increasing", i + 1);
+        }
+        rows.push((t, triple(u, &format!("--schedule line {}", i + 1))?));
+    }
+    if rows.is_empty() {
+        bail!("--schedule {}: no rows", path.display());
+    }
+    Ok(rows)
+}
+
+fn run() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    let mut conn = cli.connect.connect(cli.id)?;
+    let law = match cli.law.as_str() {
+        "paper" => Law::Periodic(cli.a.unwrap_or(conn.info().params[5])),
+        "constant" => Law::Constant(triple(cli.u.as_deref().context("--law constant needs --u ux,uy,uz")?, "--u")?),
+        "schedule" => {
+            Law::Schedule(read_schedule(cli.schedule.as_ref().context("--law schedule needs --schedule FILE")?)?)
+        }
+        other => bail!("--law `{other}`: use paper, constant or schedule"),
+    };
+    if conn.info().flags & sim_protocol::FLAG_EXTERNAL == 0 {
+        bail!("the server drives the target itself; start it with --target-control external");
+    }
+    cli.lockstep.join_if_asked(&mut conn)?;
+    let (mut sent, mut refused) = (0u64, 0u64);
+    let mut last_refusal: Option<AckStatus> = None;
+    loop {
+        let snap = match conn.next_snapshot(cli.connect.timeout()) {
+            Ok(s) => s,
+            Err(ClientError::Timeout { waited, .. }) => {
+                bail!("the server sent no snapshot for {waited:?}: it stopped, stalled or died")
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let h = snap.header;
+        if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
+            break;
+        }
+        conn.send_input(h.step, law.at(h.t))?;
+        sent += 1;
+        for ack in conn.acks()? {
+            if ack_status(&ack) != Some(AckStatus::Applied) {
+                refused += 1;
+                last_refusal = ack_status(&ack);
+            }
+        }
+    }
+    if cli.lockstep.lockstep {
+        let _ = conn.leave();
+    }
+    println!("sim-drive: sent {sent} inputs, {refused} refused");
+    if let Some(s) = last_refusal {
+        println!("sim-drive: last refusal: {}", s.reason());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("sim-drive: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}

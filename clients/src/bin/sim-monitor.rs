@@ -1,0 +1,169 @@
+//! `sim-monitor`: live metrics of a running server, recorded in the formats of `sim-server run`.
+#![allow(clippy::print_stdout, reason = "a command-line program prints its results")]
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use sim_client::{model_spec, ClientError, ConnectArgs, LockstepArgs};
+use sim_core::{fit_decay_rate, records, Metrics, Prediction};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// Watch a `sim-server serve`: print d, d_p, the decay rate so far against the theory, drift and
+/// missed steps; record metrics and states CSVs.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(flatten)]
+    connect: ConnectArgs,
+    /// Take part in lockstep so that no step is missed (the server waits for the recorder).
+    #[command(flatten)]
+    lockstep: LockstepArgs,
+    /// This monitor's client id.
+    #[arg(long, default_value_t = 100)]
+    id: u64,
+    /// Record metrics (`step,t,d,d_p,energy,norm_drift,tangent_drift,...`).
+    #[arg(long, value_name = "FILE.csv")]
+    metrics: Option<PathBuf>,
+    /// Record states (`step,t,body,qx,qy,qz,px,py,pz`).
+    #[arg(long, value_name = "FILE.csv")]
+    states: Option<PathBuf>,
+    /// Record a row every DT_OUT of simulated time.
+    #[arg(long, default_value_t = 0.1, value_name = "DT_OUT")]
+    every: f64,
+    /// The decay-fit window `t0,t1`.
+    #[arg(long, default_value = "40,150", value_name = "T0,T1")]
+    fit_window: String,
+    /// Print a live line every this many seconds of wall time.
+    #[arg(long, default_value_t = 1.0, value_name = "SECONDS")]
+    print_every: f64,
+    /// Stop after this simulated time (default: when the server reaches its --until).
+    #[arg(long, value_name = "T")]
+    until: Option<f64>,
+}
+
+struct Recorder {
+    out: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+    buf: String,
+}
+
+impl Recorder {
+    fn create(path: &PathBuf, header: &str) -> Result<Self> {
+        let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        Ok(Recorder { out: std::io::BufWriter::new(file), path: path.clone(), buf: format!("{header}\n") })
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        self.out.write_all(self.buf.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
+        self.buf.clear();
+        self.out.flush().with_context(|| format!("writing {}", self.path.display()))
+    }
+}
+
+fn run() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    let (t0, t1) = cli
+        .fit_window
+        .split_once(',')
+        .and_then(|(a, b)| Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?)))
+        .filter(|(a, b)| a < b)
+        .context("--fit-window must be t0,t1 with t0 < t1")?;
+    let mut conn = cli.connect.connect(if cli.lockstep.lockstep { cli.id } else { 0 })?;
+    let info = *conn.info();
+    let spec = model_spec(&info);
+    let every = ((cli.every / info.dt).round() as u64).max(1);
+    let mut metrics = cli.metrics.as_ref().map(|p| Recorder::create(p, &records::metrics_header())).transpose()?;
+    let mut states = cli.states.as_ref().map(|p| Recorder::create(p, records::STATES_HEADER)).transpose()?;
+    cli.lockstep.join_if_asked(&mut conn)?;
+
+    let mut samples: Vec<(f64, f64)> = Vec::new();
+    let mut predicted: Option<Prediction> = None;
+    let mut last_print = Instant::now();
+    let mut epoch = None;
+    let (step, t, m) = loop {
+        let snap = match conn.next_snapshot(cli.connect.timeout()) {
+            Ok(s) => s,
+            Err(ClientError::Timeout { waited, .. }) => {
+                for r in [metrics.as_mut(), states.as_mut()].into_iter().flatten() {
+                    r.flush()?;
+                }
+                anyhow::bail!(
+                    "the server sent no snapshot for {waited:?}: it stopped, stalled or died (recordings flushed)"
+                )
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let h = snap.header;
+        if epoch.is_some_and(|e| e != h.epoch) {
+            println!("sim-monitor: the server was reset or restored at step {} (epoch {})", h.step, h.epoch);
+            samples.clear();
+        }
+        epoch = Some(h.epoch);
+        let state = snap.to_state();
+        let m = Metrics::of(&spec, &state);
+        let p = predicted.get_or_insert_with(|| Prediction::new(&spec, m.energy));
+        samples.push((h.t, m.d));
+        if h.step % every == 0 || snap.finished() {
+            if let Some(r) = metrics.as_mut() {
+                records::write_metrics_row(&mut r.buf, h.step, h.t, &m);
+            }
+            if let Some(r) = states.as_mut() {
+                records::write_state_rows(&mut r.buf, h.step, h.t, &state);
+            }
+        }
+        if cli.lockstep.lockstep {
+            conn.send_done(h.step)?;
+        }
+        if last_print.elapsed() >= Duration::from_secs_f64(cli.print_every.max(0.01)) {
+            last_print = Instant::now();
+            let rate = fit_decay_rate(samples.iter().copied(), t0, h.t.min(t1)).map(|f| f.rate);
+            println!(
+                "t {:9.3}  d {:.4e}  d_p {:.4e}  rate {}  predicted {:.5}  drift {:.2e}  missed {}",
+                h.t,
+                m.d,
+                m.d_p,
+                rate.map_or("   -   ".to_string(), |r| format!("{r:.5}")),
+                p.distance_rate,
+                m.norm_drift.max(m.target_norm_drift),
+                conn.missed_steps()
+            );
+        }
+        if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
+            break (h.step, h.t, m);
+        }
+    };
+    for r in [metrics.as_mut(), states.as_mut()].into_iter().flatten() {
+        r.flush()?;
+    }
+    if cli.lockstep.lockstep {
+        let _ = conn.leave();
+    }
+    let p = predicted.expect("at least one snapshot");
+    println!("final step {step} t {t}: d {:.6e} d_p {:.6e}", m.d, m.d_p);
+    match fit_decay_rate(samples.iter().copied(), t0, t1) {
+        Some(f) => println!(
+            "decay rate {:.6} fitted on t in [{t0}, {t1}] ({} samples); predicted {:.6}; ratio {:.4}",
+            f.rate,
+            f.samples,
+            p.distance_rate,
+            f.rate / p.distance_rate
+        ),
+        None => println!("decay rate: too few samples in t in [{t0}, {t1}]"),
+    }
+    let sup = samples.iter().filter(|(t, _)| *t >= t0 && *t <= t1).map(|(_, d)| *d).fold(0.0, f64::max);
+    println!("sup d on [{t0}, {t1}] {sup:.6e}; bound 2/sqrt(c_p) {:.6}", p.practical_bound);
+    println!("missed steps {}", conn.missed_steps());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("sim-monitor: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
