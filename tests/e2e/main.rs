@@ -4,3 +4,5 @@
 mod headless;
 // `sim-server serve` with real iceoryx2 ports: snapshots, commands, control, journal, faults.
 mod serve;
+// Server and client processes together: the paper's claims, determinism, faults, figures.
+mod processes;

@@ -1,0 +1,138 @@
+//! `sim-latency`: snapshot publish→receive latency, command send→ack latency, and the closed-loop
+//! lockstep step rate, as percentiles (HdrHistogram) on stdout and in JSON.
+#![allow(clippy::print_stdout, reason = "a command-line program prints its results")]
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use hdrhistogram::Histogram;
+use sim_client::sim_protocol::{self, monotonic_ns};
+use sim_client::{ConnectArgs, Policy};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// Measure the latency of a running `sim-server serve --pace lockstep` as its only driver.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(flatten)]
+    connect: ConnectArgs,
+    /// This client's id.
+    #[arg(long, default_value_t = 50)]
+    id: u64,
+    /// Steps to measure (after 100 warm-up steps).
+    #[arg(long, default_value_t = 5000)]
+    steps: u64,
+    /// Write the percentiles as JSON here.
+    #[arg(long, value_name = "FILE.json")]
+    json: Option<PathBuf>,
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
+}
+
+const QUANTILES: [(&str, f64); 4] = [("p50", 0.5), ("p90", 0.9), ("p99", 0.99), ("p99.9", 0.999)];
+
+fn summary(name: &str, h: &Histogram<u64>, json: &mut String) -> String {
+    let mut line = format!("{name:<22} n {:>7}", h.len());
+    let _ = write!(json, "  \"{name}\": {{\"count\": {}", h.len());
+    for (label, q) in QUANTILES {
+        let v = h.value_at_quantile(q);
+        let _ = write!(line, "  {label} {:>9.2} µs", v as f64 / 1e3);
+        let _ = write!(json, ", \"{label}_ns\": {v}");
+    }
+    let _ = write!(line, "  max {:>9.2} µs", h.max() as f64 / 1e3);
+    let _ = write!(json, ", \"max_ns\": {}, \"mean_ns\": {:.1}}}", h.max(), h.mean());
+    line
+}
+
+fn run() -> Result<ExitCode> {
+    let cli = Cli::parse();
+    let mut conn = cli.connect.connect(cli.id)?;
+    let info = *conn.info();
+    if info.pace != sim_protocol::PACE_LOCKSTEP {
+        bail!("the server must run with --pace lockstep (the closed loop is what is measured)");
+    }
+    let external = info.flags & sim_protocol::FLAG_EXTERNAL != 0;
+    let a = info.params[5];
+    conn.join(Duration::from_secs(5), Policy::Evict)?;
+    let (mut snapshot, mut ack, mut round_trip) = (histogram(), histogram(), histogram());
+    let timeout = cli.connect.timeout();
+    let warmup = 100;
+    let mut seen = Vec::new();
+    let mut previous: Option<u64> = None;
+    let mut started: Option<Instant> = None;
+    for i in 0..warmup + cli.steps {
+        let snap = conn.next_snapshot(timeout).context("waiting for a snapshot")?;
+        if snap.finished() {
+            bail!("the server reached its --until after {i} steps; give it more steps than --steps + {warmup}");
+        }
+        let h = snap.header;
+        if i == warmup {
+            started = Some(Instant::now());
+        }
+        if i >= warmup {
+            snapshot.saturating_record(snap.received_ns.saturating_sub(h.publish_ns).max(1));
+            if let Some(p) = previous {
+                round_trip.saturating_record(snap.received_ns.saturating_sub(p).max(1));
+            }
+        }
+        previous = Some(snap.received_ns);
+        let seq = if external {
+            conn.send_input(h.step, [a * h.t.cos(), a * h.t.sin(), a])?
+        } else {
+            conn.send_done(h.step)?
+        };
+        // Spin for the ack: its latency is the point of the measurement.
+        let start = Instant::now();
+        let got = loop {
+            if let Some(k) = seen.iter().position(|x: &sim_protocol::CommandAck| x.seq == seq) {
+                break seen.swap_remove(k);
+            }
+            seen.extend(conn.acks()?);
+            if start.elapsed() > timeout {
+                bail!("no ack for step {} within {timeout:?}", h.step);
+            }
+        };
+        if i >= warmup {
+            ack.saturating_record(monotonic_ns().saturating_sub(got.send_ns).max(1));
+        }
+    }
+    let elapsed = started.map_or(0.0, |s| s.elapsed().as_secs_f64());
+    let _ = conn.leave();
+    let rate = cli.steps as f64 / elapsed;
+    let mut json = String::from("{\n");
+    let lines = [
+        summary("snapshot_publish_to_receive", &snapshot, &mut json),
+        {
+            json.push_str(",\n");
+            summary("command_send_to_ack", &ack, &mut json)
+        },
+        {
+            json.push_str(",\n");
+            summary("lockstep_step_round_trip", &round_trip, &mut json)
+        },
+    ];
+    let _ =
+        write!(json, ",\n  \"steps\": {},\n  \"steps_per_second\": {rate:.1},\n  \"n\": {}\n}}\n", cli.steps, info.n);
+    for l in &lines {
+        println!("{l}");
+    }
+    println!("closed loop: {} steps in {elapsed:.3} s = {rate:.0} steps/s (N = {})", cli.steps, info.n);
+    if let Some(path) = &cli.json {
+        std::fs::write(path, json).with_context(|| format!("--json: cannot write {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("sim-latency: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
