@@ -80,6 +80,9 @@ pub enum ClientError {
     /// An iceoryx2 failure.
     #[error("iceoryx2: {0}")]
     Ipc(String),
+    /// The server went away while connected (no snapshot in time, or its ports broke).
+    #[error("the server stopped, stalled or died: {0}")]
+    ServerLost(String),
     /// A bad argument.
     #[error("{0}")]
     Invalid(String),
@@ -358,6 +361,16 @@ impl Connection {
     }
 }
 
+/// Turns an error met while running against a connected server into [`ClientError::ServerLost`]
+/// (a timeout or a broken port then means the server is gone), keeping the others.
+pub fn lost(err: ClientError) -> ClientError {
+    match err {
+        ClientError::Timeout { what, waited } => ClientError::ServerLost(format!("no {what} for {waited:?}")),
+        ClientError::Ipc(e) => ClientError::ServerLost(e),
+        other => other,
+    }
+}
+
 /// The status of an ack as an enum (unknown values as `None`).
 pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
     AckStatus::from_u32(ack.status)
@@ -419,21 +432,25 @@ pub struct ConnectArgs {
     /// The server's iceoryx2 prefix.
     #[arg(long)]
     pub prefix: Option<String>,
-    /// Seconds to wait for the server at start, and for each snapshot afterwards: a dead or
-    /// stalled server is reported after this long.
+    /// Seconds to wait for the server at start.
+    #[arg(long, default_value = "10", value_name = "SECONDS")]
+    pub connect_timeout: f64,
+    /// Seconds to wait for each snapshot once connected: a dead or stalled server is reported
+    /// after this long.
     #[arg(long, default_value = "5", value_name = "SECONDS")]
     pub timeout: f64,
 }
 
 impl ConnectArgs {
-    /// The timeout as a duration.
+    /// The snapshot timeout as a duration.
     pub fn timeout(&self) -> Duration {
         Duration::from_secs_f64(self.timeout.clamp(0.001, 86_400.0))
     }
 
     /// Connects as `client_id`.
     pub fn connect(&self, client_id: u64) -> Result<Connection, ClientError> {
-        Connection::connect(&self.instance, self.prefix.as_deref(), client_id, self.timeout())
+        let wait = Duration::from_secs_f64(self.connect_timeout.clamp(0.001, 86_400.0));
+        Connection::connect(&self.instance, self.prefix.as_deref(), client_id, wait)
     }
 }
 

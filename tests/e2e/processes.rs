@@ -107,7 +107,19 @@ fn distances(metrics: &str) -> Vec<(f64, f64)> {
 /// the journal.
 fn driven_run(test: &str, scenario: &str, sets: &[&str], until: &str) -> (String, String) {
     let mut g = Group::new(test);
-    let mut args = vec!["--scenario", scenario, "--pace", "lockstep", "--target-control", "external", "--until", until];
+    // Both clients must have joined before the first step, or the run depends on who came first.
+    let mut args = vec![
+        "--scenario",
+        scenario,
+        "--pace",
+        "lockstep",
+        "--min-participants",
+        "2",
+        "--target-control",
+        "external",
+        "--until",
+        until,
+    ];
     for s in sets {
         args.extend_from_slice(&["--set", s]);
     }

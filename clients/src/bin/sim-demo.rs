@@ -95,7 +95,7 @@ fn run() -> Result<ExitCode> {
 
     let server_args = [
         &["serve", "--scenario", &cli.scenario, "--until", &until, "--pace", "lockstep"][..],
-        &["--target-control", "external", "--journal", &journal],
+        &["--min-participants", "2", "--target-control", "external", "--journal", &journal],
         &common,
     ]
     .concat();

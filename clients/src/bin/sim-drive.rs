@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use sim_client::sim_protocol::{self, AckStatus};
-use sim_client::{ack_status, ClientError, ConnectArgs, LockstepArgs};
+use sim_client::{ack_status, lost, ConnectArgs, LockstepArgs};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -107,20 +107,14 @@ fn run() -> Result<ExitCode> {
     let (mut sent, mut refused) = (0u64, 0u64);
     let mut last_refusal: Option<AckStatus> = None;
     loop {
-        let snap = match conn.next_snapshot(cli.connect.timeout()) {
-            Ok(s) => s,
-            Err(ClientError::Timeout { waited, .. }) => {
-                bail!("the server sent no snapshot for {waited:?}: it stopped, stalled or died")
-            }
-            Err(e) => return Err(e.into()),
-        };
+        let snap = conn.next_snapshot(cli.connect.timeout()).map_err(lost)?;
         let h = snap.header;
         if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
             break;
         }
-        conn.send_input(h.step, law.at(h.t))?;
+        conn.send_input(h.step, law.at(h.t)).map_err(lost)?;
         sent += 1;
-        for ack in conn.acks()? {
+        for ack in conn.acks().map_err(lost)? {
             if ack_status(&ack) != Some(AckStatus::Applied) {
                 refused += 1;
                 last_refusal = ack_status(&ack);

@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use sim_client::{model_spec, ClientError, ConnectArgs, LockstepArgs};
+use sim_client::{lost, model_spec, ConnectArgs, LockstepArgs};
 use sim_core::{fit_decay_rate, records, Metrics, Prediction};
 use std::io::Write;
 use std::path::PathBuf;
@@ -85,15 +85,12 @@ fn run() -> Result<ExitCode> {
     let (step, t, m) = loop {
         let snap = match conn.next_snapshot(cli.connect.timeout()) {
             Ok(s) => s,
-            Err(ClientError::Timeout { waited, .. }) => {
+            Err(e) => {
                 for r in [metrics.as_mut(), states.as_mut()].into_iter().flatten() {
                     r.flush()?;
                 }
-                anyhow::bail!(
-                    "the server sent no snapshot for {waited:?}: it stopped, stalled or died (recordings flushed)"
-                )
+                return Err(anyhow::Error::new(lost(e)).context("sim-monitor flushed its recordings"));
             }
-            Err(e) => return Err(e.into()),
         };
         let h = snap.header;
         if epoch.is_some_and(|e| e != h.epoch) {
@@ -114,7 +111,7 @@ fn run() -> Result<ExitCode> {
             }
         }
         if cli.lockstep.lockstep {
-            conn.send_done(h.step)?;
+            conn.send_done(h.step).map_err(lost)?;
         }
         if last_print.elapsed() >= Duration::from_secs_f64(cli.print_every.max(0.01)) {
             last_print = Instant::now();

@@ -74,6 +74,10 @@ pub struct ServeArgs {
     /// Exit when `--until` is reached (default: hold there and keep answering).
     #[arg(long)]
     exit_at_until: bool,
+    /// Lockstep: do not take the first step before this many participants have joined, so that
+    /// no step runs before a late-starting controller is there (what makes a run reproducible).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    min_participants: usize,
 }
 
 /// Commands waiting for a future step, at most.
@@ -117,6 +121,10 @@ struct Session {
     finished: bool,
     stop_at: Option<u64>,
     exit_at_until: bool,
+    /// Lockstep waits for this many participants before its first step.
+    min_participants: usize,
+    /// Whether lockstep has had its `min_participants` once (evictions then never stall it).
+    lockstep_started: bool,
     clients: Vec<Client>,
     pending: BTreeMap<u64, Vec<TargetCommand>>,
     pending_len: usize,
@@ -216,6 +224,13 @@ impl Session {
     }
 
     fn lockstep_action(&mut self, k: u64) -> Action {
+        if !self.lockstep_started {
+            if self.participants().count() < self.min_participants.max(1) {
+                return Action::Wait(IDLE_WAIT);
+            }
+            self.lockstep_started = true;
+            self.note(format_args!("lockstep starts with {} participants", self.participants().count()));
+        }
         if self.participants().next().is_none() {
             return Action::Wait(IDLE_WAIT);
         }
@@ -458,6 +473,8 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         finished: false,
         stop_at: None,
         exit_at_until: args.exit_at_until,
+        min_participants: args.min_participants,
+        lockstep_started: false,
         clients: Vec::new(),
         pending: BTreeMap::new(),
         pending_len: 0,
