@@ -107,19 +107,46 @@ pub fn energy(spec: &ModelSpec, state: &State) -> f64 {
     kinetic / (2.0 * n) + spec.sigma * spread / (4.0 * n * n) + spec.c_q * bonding / (2.0 * n)
 }
 
-/// FNV-1a over the little-endian bytes of the motion's f64 bits, in [`State::for_each_bit_word`]
-/// order.
-pub fn state_hash(state: &State) -> u64 {
+/// A 64-bit fingerprint of the motion's exact bits (target, then agents' q and p), the same for
+/// any number of threads.
+///
+/// Each chunk of agents ([`crate::parallel::CHUNK`]) is hashed with four interleaved FNV-1a-style
+/// lanes over its f64 words (`h = (h ^ word) · P`, a bijection in h for every word, so any
+/// changed word changes the result) folded by a final mix; the target and the chunk hashes are
+/// then combined as a polynomial `H = Σ h_c B^(k-c)` mod 2^64, which is exactly associative, so
+/// threads may combine neighbouring chunks in any grouping.
+pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
     const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
     const PRIME: u64 = 0x0000_0100_0000_01b3;
-    let mut h = OFFSET;
-    state.for_each_bit_word(|word| {
-        for b in word.to_le_bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(PRIME);
+    fn mix(mut x: u64) -> u64 {
+        // The finaliser of MurmurHash3: spreads every input bit over the output.
+        x ^= x >> 33;
+        x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
+        x ^= x >> 33;
+        x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+        x ^ (x >> 33)
+    }
+    fn lanes(words: impl Iterator<Item = [u64; 6]>) -> u64 {
+        let mut h = [OFFSET, OFFSET ^ 1, OFFSET ^ 2, OFFSET ^ 3];
+        for w in words {
+            for (k, x) in w.into_iter().enumerate() {
+                let lane = k & 3;
+                h[lane] = (h[lane] ^ x).wrapping_mul(PRIME);
+            }
         }
-    });
-    h
+        mix(h[0] ^ mix(h[1] ^ mix(h[2] ^ mix(h[3]))))
+    }
+    let bits = |q: &Vec3, p: &Vec3| [q.x.to_bits(), q.y.to_bits(), q.z.to_bits(), p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+    // (value, B^chunks) pairs; combine((a, pa), (b, pb)) = (a·pb + b, pa·pb).
+    let combine = |(a, pa): (u64, u64), (b, pb): (u64, u64)| (a.wrapping_mul(pb).wrapping_add(b), pa.wrapping_mul(pb));
+    let target = (lanes(std::iter::once(bits(&state.target.q, &state.target.p))), PRIME);
+    let agents = exec.reduce_chunks(
+        state.n(),
+        (0u64, 1u64),
+        |range| (lanes(range.map(|i| bits(&state.q[i], &state.p[i]))), PRIME),
+        combine,
+    );
+    combine(target, agents).0
 }
 
 /// A complex eigenvalue (re, im).

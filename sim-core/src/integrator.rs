@@ -5,6 +5,7 @@
 
 use crate::geometry::Vec3;
 use crate::model::{Model, Scratch};
+use crate::parallel::{Exec, CHUNK};
 use crate::state::State;
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
@@ -50,33 +51,34 @@ impl Rk4 {
         }
     }
 
-    /// Advances `y` from time `t` to `t + dt`.
-    pub fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State) {
+    /// Advances `y` from time `t` to `t + dt`; the bits do not depend on `exec`'s threads.
+    pub fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
         let half = 0.5 * dt;
         let t_half = t + half;
         let Rk4 { k1, k2, k3, k4, stage, scratch } = self;
-        model.derivative(&input.at(t), y, k1, scratch);
-        axpy(stage, y, half, k1);
-        model.derivative(&input.at(t_half), stage, k2, scratch);
-        axpy(stage, y, half, k2);
-        model.derivative(&input.at(t_half), stage, k3, scratch);
-        axpy(stage, y, dt, k3);
-        model.derivative(&input.at(t + dt), stage, k4, scratch);
-        combine(y, dt / 6.0, k1, k2, k3, k4);
+        model.derivative(&input.at(t), y, k1, scratch, exec);
+        axpy(stage, y, half, k1, exec, &mut scratch.unit_slots);
+        model.derivative(&input.at(t_half), stage, k2, scratch, exec);
+        axpy(stage, y, half, k2, exec, &mut scratch.unit_slots);
+        model.derivative(&input.at(t_half), stage, k3, scratch, exec);
+        axpy(stage, y, dt, k3, exec, &mut scratch.unit_slots);
+        model.derivative(&input.at(t + dt), stage, k4, scratch, exec);
+        combine(y, dt / 6.0, [&*k1, &*k2, &*k3, &*k4], exec, &mut scratch.unit_slots);
     }
 }
 
 /// `out = y + h k` on every integrated field.
-fn axpy(out: &mut State, y: &State, h: f64, k: &State) {
+fn axpy(out: &mut State, y: &State, h: f64, k: &State, exec: &Exec, slots: &mut [()]) {
     let f = |y: &Vec3, k: &Vec3| y + k * h;
     out.target.q = f(&y.target.q, &k.target.q);
     out.target.p = f(&y.target.p, &k.target.p);
-    for ((o, y), k) in out.q.iter_mut().zip(&y.q).zip(&k.q) {
-        *o = f(y, k);
-    }
-    for ((o, y), k) in out.p.iter_mut().zip(&y.p).zip(&k.p) {
-        *o = f(y, k);
-    }
+    exec.zip_chunks(&mut out.q, &mut out.p, slots, |c, oq, op| {
+        let base = c * CHUNK;
+        for (j, (oq, op)) in oq.iter_mut().zip(op.iter_mut()).enumerate() {
+            *oq = f(&y.q[base + j], &k.q[base + j]);
+            *op = f(&y.p[base + j], &k.p[base + j]);
+        }
+    });
     for ((o, y), k) in out.frame.iter_mut().zip(&y.frame).zip(&k.frame) {
         *o = f(y, k);
     }
@@ -84,18 +86,22 @@ fn axpy(out: &mut State, y: &State, h: f64, k: &State) {
 }
 
 /// `y += h (k1 + 2 k2 + 2 k3 + k4)` with h = dt/6.
-fn combine(y: &mut State, h: f64, k1: &State, k2: &State, k3: &State, k4: &State) {
+fn combine(y: &mut State, h: f64, k: [&State; 4], exec: &Exec, slots: &mut [()]) {
     let f = |y: &mut Vec3, a: &Vec3, b: &Vec3, c: &Vec3, d: &Vec3| {
         *y += (a + b * 2.0 + c * 2.0 + d) * h;
     };
-    f(&mut y.target.q, &k1.target.q, &k2.target.q, &k3.target.q, &k4.target.q);
-    f(&mut y.target.p, &k1.target.p, &k2.target.p, &k3.target.p, &k4.target.p);
-    for i in 0..y.q.len() {
-        f(&mut y.q[i], &k1.q[i], &k2.q[i], &k3.q[i], &k4.q[i]);
-        f(&mut y.p[i], &k1.p[i], &k2.p[i], &k3.p[i], &k4.p[i]);
-    }
+    f(&mut y.target.q, &k[0].target.q, &k[1].target.q, &k[2].target.q, &k[3].target.q);
+    f(&mut y.target.p, &k[0].target.p, &k[1].target.p, &k[2].target.p, &k[3].target.p);
+    exec.zip_chunks(&mut y.q, &mut y.p, slots, |c, yq, yp| {
+        let base = c * CHUNK;
+        for (j, (yq, yp)) in yq.iter_mut().zip(yp.iter_mut()).enumerate() {
+            let i = base + j;
+            f(yq, &k[0].q[i], &k[1].q[i], &k[2].q[i], &k[3].q[i]);
+            f(yp, &k[0].p[i], &k[1].p[i], &k[2].p[i], &k[3].p[i]);
+        }
+    });
     for c in 0..3 {
-        f(&mut y.frame[c], &k1.frame[c], &k2.frame[c], &k3.frame[c], &k4.frame[c]);
+        f(&mut y.frame[c], &k[0].frame[c], &k[1].frame[c], &k[2].frame[c], &k[3].frame[c]);
     }
-    y.dissipated += (k1.dissipated + 2.0 * k2.dissipated + 2.0 * k3.dissipated + k4.dissipated) * h;
+    y.dissipated += (k[0].dissipated + 2.0 * k[1].dissipated + 2.0 * k[2].dissipated + k[3].dissipated) * h;
 }

@@ -31,6 +31,7 @@ pub mod geometry;
 pub mod init;
 pub mod integrator;
 pub mod model;
+pub mod parallel;
 pub mod records;
 pub mod scenario;
 pub mod state;

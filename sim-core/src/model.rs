@@ -2,6 +2,7 @@
 //! R³ comparison model (§3), as one right-hand side `f(t, y)`.
 
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
+use crate::parallel::{n_chunks, Exec};
 use crate::state::State;
 use thiserror::Error;
 
@@ -173,17 +174,35 @@ pub struct Model {
     inv_n: f64,
 }
 
-/// Per-stage working memory of the right-hand side (unit positions for the flocking term).
+/// Per-stage working memory of the right-hand side: unit positions for the flocking term and
+/// the per-chunk partials of every reduction (see [`crate::parallel`]).
 #[derive(Debug, Clone, Default)]
 pub struct Scratch {
     unit: Vec<Vec3>,
+    sums: Vec<Vec3>,
+    kinetic: Vec<f64>,
+    /// A zero-sized slot per chunk, for chunk loops without a result.
+    pub(crate) unit_slots: Vec<()>,
 }
 
 impl Scratch {
     /// Scratch sized for `n` agents.
     pub fn new(n: usize) -> Self {
-        Scratch { unit: vec![Vec3::zeros(); n] }
+        let k = n_chunks(n);
+        Scratch { unit: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k], unit_slots: vec![(); k] }
     }
+}
+
+/// The target-dependent quantities every agent of one stage uses.
+struct Frame {
+    qg: Vec3,
+    pg: Vec3,
+    w: Vec3,
+    w_dot: Vec3,
+    /// σ q̄ for the mean field, q̄ on the flat model.
+    mean: Vec3,
+    mean_p: Vec3,
+    u: Vec3,
 }
 
 fn finite(field: &'static str, value: f64) -> Result<f64, ParamsError> {
@@ -262,73 +281,112 @@ impl Model {
     /// Writes `dy = f(y)` for the input `u = u_γ(t)`. Allocates nothing.
     ///
     /// `dy` also receives the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
-    /// (MODEL.md §6); these are diagnostics and never feed back into the motion.
-    pub fn derivative(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch) {
+    /// (MODEL.md §6); these are diagnostics and never feed back into the motion. The result does
+    /// not depend on `exec`'s number of threads.
+    pub fn derivative(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
         debug_assert_eq!(y.n(), self.spec.n);
-        match self.spec.geometry {
-            Geometry::Sphere => self.sphere(u, y, dy, scratch),
-            Geometry::Flat => self.flat(u, y, dy),
-        }
-    }
-
-    fn sphere(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch) {
         let s = &self.spec;
         let (qg, pg) = (y.target.q, y.target.p);
-        let qg2 = dot(&qg, &qg);
-        let ug = *u * qg2 - qg * dot(u, &qg);
-        let ag = ug - qg * (dot(&pg, &pg) / qg2);
+        let sphere = s.geometry == Geometry::Sphere;
+        let (ag, w, w_dot) = if sphere {
+            let qg2 = dot(&qg, &qg);
+            let ug = *u * qg2 - qg * dot(u, &qg);
+            let ag = ug - qg * (dot(&pg, &pg) / qg2);
+            // w_γ' from the target's actual acceleration: (q × p)' = p × p + q × p' = q × p'.
+            (ag, cross(&qg, &pg), cross(&qg, &ag))
+        } else {
+            (*u, Vec3::zeros(), Vec3::zeros())
+        };
         dy.target.q = pg;
         dy.target.p = ag;
-        // w_γ' from the target's actual acceleration: (q × p)' = p × p + q × p' = q × p'.
-        let w = cross(&qg, &pg);
-        let w_dot = cross(&qg, &ag);
 
+        let Scratch { unit, sums, kinetic, .. } = scratch;
         let mean = match s.cooperation {
-            Cooperation::MeanField => mean(&y.q) * s.sigma,
+            Cooperation::MeanField => chunked_mean(exec, &y.q, sums) * if sphere { s.sigma } else { 1.0 },
             Cooperation::Pairwise(_) => Vec3::zeros(),
         };
-        if s.psi != 0.0 {
-            for (x, q) in scratch.unit.iter_mut().zip(&y.q) {
+        let mean_p = if s.psi != 0.0 && !sphere { chunked_mean(exec, &y.p, sums) } else { Vec3::zeros() };
+        if s.psi != 0.0 && sphere {
+            // O(N) against the O(N²) flocking sum it serves: serial is fine.
+            for (x, q) in unit.iter_mut().zip(&y.q) {
                 *x = q / dot(q, q).sqrt();
             }
         }
-
-        let mut kinetic = 0.0;
-        for i in 0..s.n {
-            let (q, p) = (y.q[i], y.p[i]);
-            let qq = dot(&q, &q);
-            let mut a = q * (-dot(&p, &p) / qq);
-            a += match s.cooperation {
-                Cooperation::MeanField => mean * qq - q * dot(&q, &mean),
-                Cooperation::Pairwise(kernel) => self.pairwise_sphere(kernel, i, &y.q),
-            };
-            a += (qg * qq - q * dot(&q, &qg)) * s.c_q;
-            a += (rotate_p(&qg, &q, &pg) - p) * s.c_p;
-            match s.law {
-                ControlLaw::None | ControlLaw::MatchTarget => {}
-                ControlLaw::Paper => a += u1(&w, &w_dot, &q, &p),
-                ControlLaw::Exact => {
-                    let wq = dot(&w, &q);
-                    a += u1(&w, &w_dot, &q, &p) - (w - q * (wq / qq)) * wq;
-                }
+        let f = Frame { qg, pg, w, w_dot, mean, mean_p, u: *u };
+        let unit: &[Vec3] = unit;
+        exec.zip_chunks(&mut dy.q, &mut dy.p, kinetic, |c, dq, dp| {
+            let base = c * crate::parallel::CHUNK;
+            let mut sum = 0.0;
+            for (k, (dq, dp)) in dq.iter_mut().zip(dp.iter_mut()).enumerate() {
+                let i = base + k;
+                let (a, e) = if sphere { self.sphere_agent(i, y, &f, unit) } else { self.flat_agent(i, y, &f) };
+                *dq = y.p[i];
+                *dp = a;
+                sum += e;
             }
-            if s.psi != 0.0 {
-                a += flocking_sphere(i, &scratch.unit, &y.p) * (s.psi * self.inv_n);
-            }
-            if s.k0 != 0.0 {
-                a -= (q - q / qq.sqrt()) * s.k0;
-            }
-            dy.q[i] = p;
-            dy.p[i] = a;
-
-            let v = y.frame_transpose_mul(&(p - cross(&w, &q)));
-            kinetic += dot(&v, &v);
+            sum
+        });
+        let mut total = 0.0;
+        for k in kinetic.iter() {
+            total += k;
         }
         for (ds, col) in dy.frame.iter_mut().zip(&y.frame) {
             *ds = cross(&w, col);
         }
         // 2 c_p E_k with E_k = (1/2N) Σ |v_i|².
-        dy.dissipated = s.c_p * kinetic * self.inv_n;
+        dy.dissipated = s.c_p * total * self.inv_n;
+    }
+
+    /// The acceleration of agent `i` on the sphere and its `|v_i|²` in the moving frame.
+    #[inline(always)]
+    fn sphere_agent(&self, i: usize, y: &State, f: &Frame, unit: &[Vec3]) -> (Vec3, f64) {
+        let s = &self.spec;
+        let (q, p) = (y.q[i], y.p[i]);
+        let qq = dot(&q, &q);
+        let mut a = q * (-dot(&p, &p) / qq);
+        a += match s.cooperation {
+            Cooperation::MeanField => f.mean * qq - q * dot(&q, &f.mean),
+            Cooperation::Pairwise(kernel) => self.pairwise_sphere(kernel, i, &y.q),
+        };
+        a += (f.qg * qq - q * dot(&q, &f.qg)) * s.c_q;
+        a += (rotate_p(&f.qg, &q, &f.pg) - p) * s.c_p;
+        match s.law {
+            ControlLaw::None | ControlLaw::MatchTarget => {}
+            ControlLaw::Paper => a += u1(&f.w, &f.w_dot, &q, &p),
+            ControlLaw::Exact => {
+                let wq = dot(&f.w, &q);
+                a += u1(&f.w, &f.w_dot, &q, &p) - (f.w - q * (wq / qq)) * wq;
+            }
+        }
+        if s.psi != 0.0 {
+            a += flocking_sphere(i, unit, &y.p) * (s.psi * self.inv_n);
+        }
+        if s.k0 != 0.0 {
+            a -= (q - q / qq.sqrt()) * s.k0;
+        }
+        let v = y.frame_transpose_mul(&(p - cross(&f.w, &q)));
+        (a, dot(&v, &v))
+    }
+
+    /// The acceleration of agent `i` on the flat model and its `|p_i - p_γ|²`.
+    #[inline(always)]
+    fn flat_agent(&self, i: usize, y: &State, f: &Frame) -> (Vec3, f64) {
+        let s = &self.spec;
+        let (q, p) = (y.q[i], y.p[i]);
+        let mut a = match s.cooperation {
+            Cooperation::MeanField => (f.mean - q) * s.sigma,
+            Cooperation::Pairwise(kernel) => self.pairwise_flat(kernel, i, &y.q),
+        };
+        a += (f.qg - q) * s.c_q;
+        a += (f.pg - p) * s.c_p;
+        if s.law == ControlLaw::MatchTarget {
+            a += f.u;
+        }
+        if s.psi != 0.0 {
+            a += (f.mean_p - p) * s.psi;
+        }
+        let v = p - f.pg;
+        (a, dot(&v, &v))
     }
 
     /// `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, the j = i term being zero.
@@ -354,40 +412,6 @@ impl Model {
             Kernel::Constant => self.spec.sigma,
             Kernel::CuckerSmale { beta } => self.spec.sigma / (1.0 + dot(diff, diff)).powf(beta),
         }
-    }
-
-    fn flat(&self, u: &Vec3, y: &State, dy: &mut State) {
-        let s = &self.spec;
-        let (qg, pg) = (y.target.q, y.target.p);
-        dy.target.q = pg;
-        dy.target.p = *u;
-        let mean_q = match s.cooperation {
-            Cooperation::MeanField => mean(&y.q),
-            Cooperation::Pairwise(_) => Vec3::zeros(),
-        };
-        let mean_p = if s.psi != 0.0 { mean(&y.p) } else { Vec3::zeros() };
-        let mut kinetic = 0.0;
-        for i in 0..s.n {
-            let (q, p) = (y.q[i], y.p[i]);
-            let mut a = match s.cooperation {
-                Cooperation::MeanField => (mean_q - q) * s.sigma,
-                Cooperation::Pairwise(kernel) => self.pairwise_flat(kernel, i, &y.q),
-            };
-            a += (qg - q) * s.c_q;
-            a += (pg - p) * s.c_p;
-            if s.law == ControlLaw::MatchTarget {
-                a += *u;
-            }
-            if s.psi != 0.0 {
-                a += (mean_p - p) * s.psi;
-            }
-            dy.q[i] = p;
-            dy.p[i] = a;
-            let v = p - pg;
-            kinetic += dot(&v, &v);
-        }
-        dy.frame = [Vec3::zeros(); 3];
-        dy.dissipated = s.c_p * kinetic * self.inv_n;
     }
 
     /// `(1/N) Σ_j σ_ij (q_j - q_i)`.
@@ -422,11 +446,18 @@ fn flocking_sphere(i: usize, x: &[Vec3], p: &[Vec3]) -> Vec3 {
     acc
 }
 
-/// The mean of the vectors, summed in index order.
-pub fn mean(v: &[Vec3]) -> Vec3 {
-    let mut sum = Vec3::zeros();
-    for x in v {
-        sum += x;
+/// The mean of the vectors: chunk sums in index order, combined in chunk order.
+fn chunked_mean(exec: &Exec, v: &[Vec3], sums: &mut [Vec3]) -> Vec3 {
+    exec.map_chunks(v.len(), sums, |range| {
+        let mut sum = Vec3::zeros();
+        for x in &v[range] {
+            sum += x;
+        }
+        sum
+    });
+    let mut total = Vec3::zeros();
+    for s in sums.iter() {
+        total += s;
     }
-    sum / v.len() as f64
+    total / v.len() as f64
 }

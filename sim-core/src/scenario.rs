@@ -313,14 +313,18 @@ impl Scenario {
         let initial = State::new(target, q, p, mode)?;
 
         let model = Model::new(model_spec(&file, initial.n())?)?;
-        let step = StepConfig { dt, projection: file.projection };
-        let fit_window = file.fit_window.unwrap_or([0.2 * file.until, 0.75 * file.until]);
-        if !(fit_window[0].is_finite() && fit_window[1].is_finite() && fit_window[0] < fit_window[1]) {
-            return Err(ScenarioError::Invalid {
-                key: "fit_window",
-                reason: format!("must be [t0, t1] with t0 < t1, got {fit_window:?}"),
-            });
-        }
+        let step = StepConfig { dt, projection: file.projection, threads: 1 };
+        let fit_window = match file.fit_window {
+            Some(w) if !(w[0].is_finite() && w[1].is_finite() && w[0] < w[1]) => {
+                return Err(ScenarioError::Invalid {
+                    key: "fit_window",
+                    reason: format!("must be [t0, t1] with t0 < t1, got {w:?}"),
+                })
+            }
+            Some(w) => w,
+            // Empty for a run of length 0: the fit then reports that it has no samples.
+            None => [0.2 * file.until, 0.75 * file.until],
+        };
         let scenario = Scenario { file, toml, model, initial, start_step, step, until_step, every_steps, fit_window };
         // Check the run settings against the model once, here, rather than at first use.
         scenario.world()?;

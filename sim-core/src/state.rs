@@ -144,21 +144,6 @@ impl State {
         }
         Ok(())
     }
-
-    /// Feeds the exact bits of the motion (target, then agents q and p) to `sink`, in a fixed order.
-    pub fn for_each_bit_word(&self, mut sink: impl FnMut(u64)) {
-        let mut put = |v: &Vec3| {
-            sink(v.x.to_bits());
-            sink(v.y.to_bits());
-            sink(v.z.to_bits());
-        };
-        put(&self.target.q);
-        put(&self.target.p);
-        for (q, p) in self.q.iter().zip(&self.p) {
-            put(q);
-            put(p);
-        }
-    }
 }
 
 fn check_body(name: &dyn Fn() -> String, q: &Vec3, p: &Vec3, need_direction: bool) -> Result<(), StateError> {

@@ -3,6 +3,7 @@
 use crate::geometry::Vec3;
 use crate::integrator::{Input, Rk4};
 use crate::model::{Geometry, Model, TargetLaw};
+use crate::parallel::Exec;
 use crate::state::{State, StateError};
 use thiserror::Error;
 
@@ -14,6 +15,8 @@ pub struct StepConfig {
     /// Project every body back onto the sphere after each step (sphere model only). Off by
     /// default: plain RK4 is what the paper used.
     pub projection: bool,
+    /// Worker threads for the agents (1: serial). The bits do not depend on it.
+    pub threads: usize,
 }
 
 /// A run that cannot be set up.
@@ -39,10 +42,13 @@ pub enum WorldError {
     /// Projection was asked for on the flat model.
     #[error("projection applies only to model = \"sphere\"")]
     ProjectionOnFlat,
+    /// The worker threads cannot start.
+    #[error(transparent)]
+    Threads(#[from] crate::parallel::ExecError),
 }
 
 /// The simulation: `t = step · dt`, never accumulated.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct World {
     model: Model,
     state: State,
@@ -50,6 +56,7 @@ pub struct World {
     config: StepConfig,
     held: Vec3,
     rk4: Rk4,
+    exec: Exec,
 }
 
 impl World {
@@ -72,17 +79,22 @@ impl World {
             return Err(WorldError::ProjectionOnFlat);
         }
         let rk4 = Rk4::new(model.n());
-        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4 })
+        let exec = Exec::with_threads(config.threads)?;
+        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec })
     }
 
     /// Advances one step. Cannot fail: non-finite values or drift show up in the diagnostics.
     pub fn step(&mut self) {
-        let law = &self.model.spec().target_law;
+        let (t, dt) = (self.time(), self.config.dt);
+        let World { model, state, rk4, exec, held, .. } = self;
+        let model = &*model;
+        let law = &model.spec().target_law;
         let input = match law {
-            TargetLaw::External => Input::Held(self.held),
+            TargetLaw::External => Input::Held(*held),
             _ => Input::Law(law),
         };
-        self.rk4.step(&self.model, input, self.time(), self.config.dt, &mut self.state);
+        // One entry into the thread pool per step; the stages' chunk loops run inside it.
+        exec.install(model.n(), || rk4.step(model, input, t, dt, state, exec));
         if self.config.projection {
             self.state.project();
         }
@@ -150,6 +162,6 @@ impl World {
 
     /// FNV-1a over the exact bits of the motion (target, agents), a determinism fingerprint.
     pub fn state_hash(&self) -> u64 {
-        crate::diagnostics::state_hash(&self.state)
+        crate::diagnostics::state_hash(&self.state, &self.exec)
     }
 }

@@ -162,7 +162,7 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
         let mut dy = State::zeros_like(model.n());
         let mut scratch = sim_core::model::Scratch::new(model.n());
         let u = Vec3::new(0.5, 0.0, 0.5);
-        model.derivative(&u, &sc.initial, &mut dy, &mut scratch);
+        model.derivative(&u, &sc.initial, &mut dy, &mut scratch, &sim_core::parallel::Exec::serial());
         (dy.p, dy.target.p)
     };
     let (none, _) = accel("none");
@@ -208,7 +208,7 @@ fn predicted_eigenvalues_match_a_numerical_decomposition() {
 fn golden_hash_after_1000_steps() {
     let mut world = scenario("paper-complete-exact", &[]).world().unwrap();
     world.step_n(1000);
-    assert_eq!(world.state_hash(), 0xb44f_1d25_e0a3_dc65, "state hash {:#018x}", world.state_hash());
+    assert_eq!(world.state_hash(), 0xd0fe_d5fc_9d23_c09f, "state hash {:#018x}", world.state_hash());
 }
 
 #[test]
@@ -331,6 +331,6 @@ fn bad_initial_data_are_refused() {
     let mut spec = sc.model.spec().clone();
     spec.n = 0;
     assert!(Model::new(spec).is_err());
-    let e = World::new(sc.model.clone(), sc.initial.clone(), sim_core::StepConfig { dt: -1.0, projection: false });
+    let e = World::new(sc.model.clone(), sc.initial.clone(), sim_core::StepConfig { dt: -1.0, projection: false, threads: 1 });
     assert!(e.unwrap_err().to_string().contains("dt"));
 }

@@ -26,6 +26,9 @@ pub struct ScenarioArgs {
     /// The step of `--init` to start from (default: the first step in the file).
     #[arg(long, value_name = "STEP", requires = "init")]
     pub init_step: Option<u64>,
+    /// Worker threads for the agents (the results are bit-identical for any count).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub threads: usize,
 }
 
 impl ScenarioArgs {
@@ -44,7 +47,13 @@ impl ScenarioArgs {
             Some(path) => Some(read_init(path, self.init_step)?),
             None => None,
         };
-        Scenario::parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))
+        if self.threads == 0 {
+            anyhow::bail!("--threads must be at least 1");
+        }
+        let mut sc =
+            Scenario::parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))?;
+        sc.step.threads = self.threads;
+        Ok(sc)
     }
 }
 

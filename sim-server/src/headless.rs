@@ -95,6 +95,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
 
     let mut last = record(&world, &mut samples)?;
+    let clock = std::time::Instant::now();
     while world.step_index() < sc.until_step {
         // Step to the next multiple of `every` (absolute, so resumed runs share the grid).
         let next = ((world.step_index() / sc.every_steps) + 1) * sc.every_steps;
@@ -103,6 +104,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         last = record(&world, &mut samples)?;
         progress.update(world.step_index() - start);
     }
+    let wall = clock.elapsed().as_secs_f64();
     progress.finish();
     if let Some(sink) = metrics {
         sink.finish()?;
@@ -115,6 +117,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let fit = fit_decay_rate(samples.iter().copied(), t0, t1);
     let sup_d = samples.iter().filter(|(t, _)| *t >= t0 && *t <= t1).map(|(_, d)| *d).fold(0.0, f64::max);
     print!("{}", summary(&sc, &world, &initial, &last, &prediction, fit, sup_d));
+    let agent_steps = (world.step_index() - start) as f64 * world.model().n() as f64;
+    println!(
+        "wall time       {wall:.3} s for {} steps: {:.4e} agent-steps/s on {} thread(s), outputs included",
+        world.step_index() - start,
+        agent_steps / wall,
+        sc.step.threads
+    );
     Ok(())
 }
 

@@ -1,0 +1,144 @@
+//! Deterministic data parallelism over fixed chunks of agents.
+//!
+//! Agents are split into chunks of [`CHUNK`] in index order, whatever the number of threads.
+//! Per-agent work is independent; every floating-point reduction is computed per chunk and the
+//! chunk partials are combined in chunk order, so a run gives the same bits on 1 thread or on
+//! many. With one chunk (N ≤ [`CHUNK`]) the sums are the plain sequential ones.
+
+use std::ops::Range;
+
+/// Agents per chunk.
+pub const CHUNK: usize = 1024;
+
+/// The number of chunks of `n` agents.
+pub fn n_chunks(n: usize) -> usize {
+    n.div_ceil(CHUNK).max(1)
+}
+
+/// The agent range of chunk `c`.
+pub fn chunk_range(c: usize, n: usize) -> Range<usize> {
+    let start = c * CHUNK;
+    start.min(n)..(start + CHUNK).min(n)
+}
+
+/// Runs chunk work serially or on a private thread pool.
+#[derive(Debug)]
+pub struct Exec {
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
+}
+
+/// A thread pool that cannot be created.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("cannot start {threads} worker threads: {reason}")]
+pub struct ExecError {
+    /// The requested number of threads.
+    pub threads: usize,
+    /// The operating system's reason.
+    pub reason: String,
+}
+
+impl Exec {
+    /// Everything on the calling thread.
+    pub fn serial() -> Self {
+        Exec { pool: None, threads: 1 }
+    }
+
+    /// `threads` workers (1 means serial).
+    pub fn with_threads(threads: usize) -> Result<Self, ExecError> {
+        if threads <= 1 {
+            return Ok(Self::serial());
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("sim-core-{i}"))
+            .build()
+            .map_err(|e| ExecError { threads, reason: e.to_string() })?;
+        Ok(Exec { pool: Some(pool), threads })
+    }
+
+    /// The number of worker threads.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Runs `f` on the pool (when there is one and `n` spans several chunks), so that the chunk
+    /// loops inside it start on a worker: entering the pool from outside queues a job (rayon's
+    /// injector allocates a block every 63 entries), entering from inside does not.
+    pub fn install<R: Send>(&self, n: usize, f: impl FnOnce() -> R + Send) -> R {
+        match self.pool_for(n) {
+            Some(pool) => pool.install(f),
+            None => f(),
+        }
+    }
+
+    fn pool_for(&self, n: usize) -> Option<&rayon::ThreadPool> {
+        self.pool.as_ref().filter(|_| n > CHUNK)
+    }
+
+    /// Calls `f(c, &mut a[chunk c], &mut b[chunk c])` for every chunk and stores its result in
+    /// `out[c]` (`out.len()` = [`n_chunks`]`(a.len())`).
+    pub fn zip_chunks<A, B, T, F>(&self, a: &mut [A], b: &mut [B], out: &mut [T], f: F)
+    where
+        A: Send,
+        B: Send,
+        T: Send,
+        F: Fn(usize, &mut [A], &mut [B]) -> T + Sync + Send,
+    {
+        debug_assert_eq!(a.len(), b.len());
+        debug_assert_eq!(out.len(), n_chunks(a.len()));
+        match self.pool_for(a.len()) {
+            None => {
+                for (c, ((a, b), o)) in a.chunks_mut(CHUNK).zip(b.chunks_mut(CHUNK)).zip(out.iter_mut()).enumerate() {
+                    *o = f(c, a, b);
+                }
+            }
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                a.par_chunks_mut(CHUNK)
+                    .zip(b.par_chunks_mut(CHUNK))
+                    .zip(out.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(c, ((a, b), o))| *o = f(c, a, b));
+            }),
+        }
+    }
+
+    /// Stores `f(chunk range c)` in `out[c]` for every chunk of `n` agents.
+    pub fn map_chunks<T, F>(&self, n: usize, out: &mut [T], f: F)
+    where
+        T: Send,
+        F: Fn(Range<usize>) -> T + Sync + Send,
+    {
+        debug_assert_eq!(out.len(), n_chunks(n));
+        match self.pool_for(n) {
+            None => {
+                for (c, o) in out.iter_mut().enumerate() {
+                    *o = f(chunk_range(c, n));
+                }
+            }
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                out.par_iter_mut().enumerate().for_each(|(c, o)| *o = f(chunk_range(c, n)));
+            }),
+        }
+    }
+
+    /// Folds `f(chunk range)` over the chunks of `n` agents with `combine`, which must be exactly
+    /// associative (integer arithmetic, not floating point): then the result does not depend on
+    /// how the chunks were split between threads.
+    pub fn reduce_chunks<T, F, C>(&self, n: usize, identity: T, f: F, combine: C) -> T
+    where
+        T: Send + Sync + Copy,
+        F: Fn(Range<usize>) -> T + Sync + Send,
+        C: Fn(T, T) -> T + Sync + Send,
+    {
+        match self.pool_for(n) {
+            None => (0..n_chunks(n)).map(|c| f(chunk_range(c, n))).fold(identity, &combine),
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                (0..n_chunks(n)).into_par_iter().map(|c| f(chunk_range(c, n))).reduce(|| identity, &combine)
+            }),
+        }
+    }
+}
