@@ -136,7 +136,8 @@ pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
         }
         mix(h[0] ^ mix(h[1] ^ mix(h[2] ^ mix(h[3]))))
     }
-    let bits = |q: &Vec3, p: &Vec3| [q.x.to_bits(), q.y.to_bits(), q.z.to_bits(), p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
+    let bits =
+        |q: &Vec3, p: &Vec3| [q.x.to_bits(), q.y.to_bits(), q.z.to_bits(), p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
     // (value, B^chunks) pairs; combine((a, pa), (b, pb)) = (a·pb + b, pa·pb).
     let combine = |(a, pa): (u64, u64), (b, pb): (u64, u64)| (a.wrapping_mul(pb).wrapping_add(b), pa.wrapping_mul(pb));
     let target = (lanes(std::iter::once(bits(&state.target.q, &state.target.p))), PRIME);

@@ -1,21 +1,25 @@
 //! Classical RK4 with a fixed step on the whole state (target, agents, moving frame).
 //!
-//! All stage buffers are allocated once in [`Rk4::new`]; a step allocates nothing. The update is
-//! written out term by term so the floating-point operations happen in one fixed order.
+//! The four stages are fused with their updates: one pass over the agents per stage computes
+//! `k_s` for a chunk of agents and at once writes the next stage `y + c_s h k_s` and the running
+//! sum `k1 + 2 k2 + 2 k3 + k4`, so the agents' data stream through memory four times per step,
+//! not eight. The arithmetic is written out term by term in the classical order
+//! (`y + h·k`, then `y + (((k1 + 2 k2) + 2 k3) + k4)·h/6`), so the bits are those of the textbook
+//! scheme. All buffers are allocated once in [`Rk4::new`]; a step allocates nothing.
 
 use crate::geometry::Vec3;
-use crate::model::{Model, Scratch};
+use crate::model::{Model, Scratch, Small};
 use crate::parallel::{Exec, CHUNK};
 use crate::state::State;
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
 #[derive(Debug, Clone)]
 pub struct Rk4 {
-    k1: State,
-    k2: State,
-    k3: State,
-    k4: State,
-    stage: State,
+    /// Stage inputs, used alternately.
+    stage: [State; 2],
+    /// `k1 + 2 k2 + 2 k3 + ...` of the agents so far.
+    acc_q: Vec<Vec3>,
+    acc_p: Vec<Vec3>,
     scratch: Scratch,
 }
 
@@ -42,11 +46,9 @@ impl Rk4 {
     /// Buffers for `n` agents.
     pub fn new(n: usize) -> Self {
         Rk4 {
-            k1: State::zeros_like(n),
-            k2: State::zeros_like(n),
-            k3: State::zeros_like(n),
-            k4: State::zeros_like(n),
-            stage: State::zeros_like(n),
+            stage: [State::zeros_like(n), State::zeros_like(n)],
+            acc_q: vec![Vec3::zeros(); n],
+            acc_p: vec![Vec3::zeros(); n],
             scratch: Scratch::new(n),
         }
     }
@@ -55,53 +57,105 @@ impl Rk4 {
     pub fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
         let half = 0.5 * dt;
         let t_half = t + half;
-        let Rk4 { k1, k2, k3, k4, stage, scratch } = self;
-        model.derivative(&input.at(t), y, k1, scratch, exec);
-        axpy(stage, y, half, k1, exec, &mut scratch.unit_slots);
-        model.derivative(&input.at(t_half), stage, k2, scratch, exec);
-        axpy(stage, y, half, k2, exec, &mut scratch.unit_slots);
-        model.derivative(&input.at(t_half), stage, k3, scratch, exec);
-        axpy(stage, y, dt, k3, exec, &mut scratch.unit_slots);
-        model.derivative(&input.at(t + dt), stage, k4, scratch, exec);
-        combine(y, dt / 6.0, [&*k1, &*k2, &*k3, &*k4], exec, &mut scratch.unit_slots);
+        let [a, b] = &mut self.stage;
+        let (acc_q, acc_p, scratch) = (&mut self.acc_q, &mut self.acc_p, &mut self.scratch);
+        let k1 = pass(model, &input.at(t), y, y, a, acc_q, acc_p, scratch, exec, half, true);
+        small_stage(a, y, half, &k1);
+        let k2 = pass(model, &input.at(t_half), a, y, b, acc_q, acc_p, scratch, exec, half, false);
+        small_stage(b, y, half, &k2);
+        let k3 = pass(model, &input.at(t_half), b, y, a, acc_q, acc_p, scratch, exec, dt, false);
+        small_stage(a, y, dt, &k3);
+        let h6 = dt / 6.0;
+        let k4 = finish(model, &input.at(t + dt), a, y, acc_q, acc_p, scratch, exec, h6);
+        let f = |y: &mut Vec3, k: [&Vec3; 4]| *y += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * h6;
+        f(&mut y.target.q, [&k1.target.q, &k2.target.q, &k3.target.q, &k4.target.q]);
+        f(&mut y.target.p, [&k1.target.p, &k2.target.p, &k3.target.p, &k4.target.p]);
+        for c in 0..3 {
+            f(&mut y.frame[c], [&k1.frame[c], &k2.frame[c], &k3.frame[c], &k4.frame[c]]);
+        }
+        y.dissipated += (k1.dissipated + 2.0 * k2.dissipated + 2.0 * k3.dissipated + k4.dissipated) * h6;
     }
 }
 
-/// `out = y + h k` on every integrated field.
-fn axpy(out: &mut State, y: &State, h: f64, k: &State, exec: &Exec, slots: &mut [()]) {
-    let f = |y: &Vec3, k: &Vec3| y + k * h;
-    out.target.q = f(&y.target.q, &k.target.q);
-    out.target.p = f(&y.target.p, &k.target.p);
-    exec.zip_chunks(&mut out.q, &mut out.p, slots, |c, oq, op| {
-        let base = c * CHUNK;
-        for (j, (oq, op)) in oq.iter_mut().zip(op.iter_mut()).enumerate() {
-            *oq = f(&y.q[base + j], &k.q[base + j]);
-            *op = f(&y.p[base + j], &k.p[base + j]);
-        }
-    });
-    for ((o, y), k) in out.frame.iter_mut().zip(&y.frame).zip(&k.frame) {
-        *o = f(y, k);
+/// The next stage of the non-agent variables: `y + h k`.
+fn small_stage(out: &mut State, y: &State, h: f64, k: &Small) {
+    out.target.q = y.target.q + k.target.q * h;
+    out.target.p = y.target.p + k.target.p * h;
+    for c in 0..3 {
+        out.frame[c] = y.frame[c] + k.frame[c] * h;
     }
     out.dissipated = y.dissipated + h * k.dissipated;
 }
 
-/// `y += h (k1 + 2 k2 + 2 k3 + k4)` with h = dt/6.
-fn combine(y: &mut State, h: f64, k: [&State; 4], exec: &Exec, slots: &mut [()]) {
-    let f = |y: &mut Vec3, a: &Vec3, b: &Vec3, c: &Vec3, d: &Vec3| {
-        *y += (a + b * 2.0 + c * 2.0 + d) * h;
-    };
-    f(&mut y.target.q, &k[0].target.q, &k[1].target.q, &k[2].target.q, &k[3].target.q);
-    f(&mut y.target.p, &k[0].target.p, &k[1].target.p, &k[2].target.p, &k[3].target.p);
-    exec.zip_chunks(&mut y.q, &mut y.p, slots, |c, yq, yp| {
+/// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`.
+#[allow(clippy::too_many_arguments)]
+fn pass(
+    model: &Model,
+    u: &Vec3,
+    input: &State,
+    y: &State,
+    next: &mut State,
+    acc_q: &mut [Vec3],
+    acc_p: &mut [Vec3],
+    scratch: &mut Scratch,
+    exec: &Exec,
+    h: f64,
+    first: bool,
+) -> Small {
+    let stage = model.prepare(u, input, scratch, exec);
+    let Scratch { unit, kinetic, .. } = scratch;
+    let unit: &[Vec3] = unit;
+    exec.zip4_chunks(&mut next.q, &mut next.p, acc_q, acc_p, kinetic, |c, nq, np, aq, ap| {
         let base = c * CHUNK;
-        for (j, (yq, yp)) in yq.iter_mut().zip(yp.iter_mut()).enumerate() {
+        let mut sum = 0.0;
+        for j in 0..nq.len() {
             let i = base + j;
-            f(yq, &k[0].q[i], &k[1].q[i], &k[2].q[i], &k[3].q[i]);
-            f(yp, &k[0].p[i], &k[1].p[i], &k[2].p[i], &k[3].p[i]);
+            let (dp, e) = model.agent(i, input, &stage, unit);
+            let dq = input.p[i];
+            nq[j] = y.q[i] + dq * h;
+            np[j] = y.p[i] + dp * h;
+            if first {
+                aq[j] = dq;
+                ap[j] = dp;
+            } else {
+                aq[j] = aq[j] + dq * 2.0;
+                ap[j] = ap[j] + dp * 2.0;
+            }
+            sum += e;
         }
+        sum
     });
-    for c in 0..3 {
-        f(&mut y.frame[c], &k[0].frame[c], &k[1].frame[c], &k[2].frame[c], &k[3].frame[c]);
-    }
-    y.dissipated += (k[0].dissipated + 2.0 * k[1].dissipated + 2.0 * k[2].dissipated + k[3].dissipated) * h;
+    model.small_derivative(input, &stage, kinetic)
+}
+
+/// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    model: &Model,
+    u: &Vec3,
+    input: &State,
+    y: &mut State,
+    acc_q: &mut [Vec3],
+    acc_p: &mut [Vec3],
+    scratch: &mut Scratch,
+    exec: &Exec,
+    h6: f64,
+) -> Small {
+    let stage = model.prepare(u, input, scratch, exec);
+    let Scratch { unit, kinetic, .. } = scratch;
+    let unit: &[Vec3] = unit;
+    exec.zip4_chunks(&mut y.q, &mut y.p, acc_q, acc_p, kinetic, |c, yq, yp, aq, ap| {
+        let base = c * CHUNK;
+        let mut sum = 0.0;
+        for j in 0..yq.len() {
+            let i = base + j;
+            let (dp, e) = model.agent(i, input, &stage, unit);
+            let dq = input.p[i];
+            yq[j] += (aq[j] + dq) * h6;
+            yp[j] += (ap[j] + dp) * h6;
+            sum += e;
+        }
+        sum
+    });
+    model.small_derivative(input, &stage, kinetic)
 }

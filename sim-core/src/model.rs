@@ -178,19 +178,32 @@ pub struct Model {
 /// the per-chunk partials of every reduction (see [`crate::parallel`]).
 #[derive(Debug, Clone, Default)]
 pub struct Scratch {
-    unit: Vec<Vec3>,
+    pub(crate) unit: Vec<Vec3>,
     sums: Vec<Vec3>,
-    kinetic: Vec<f64>,
-    /// A zero-sized slot per chunk, for chunk loops without a result.
-    pub(crate) unit_slots: Vec<()>,
+    pub(crate) kinetic: Vec<f64>,
 }
 
 impl Scratch {
     /// Scratch sized for `n` agents.
     pub fn new(n: usize) -> Self {
         let k = n_chunks(n);
-        Scratch { unit: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k], unit_slots: vec![(); k] }
+        Scratch { unit: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k] }
     }
+}
+
+/// One RK4 stage's shared quantities (see [`Model::prepare`]).
+pub(crate) struct Stage {
+    f: Frame,
+    target_accel: Vec3,
+    sphere: bool,
+}
+
+/// The derivatives of the few non-agent variables.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Small {
+    pub(crate) target: crate::state::Body,
+    pub(crate) frame: [Vec3; 3],
+    pub(crate) dissipated: f64,
 }
 
 /// The target-dependent quantities every agent of one stage uses.
@@ -282,8 +295,32 @@ impl Model {
     ///
     /// `dy` also receives the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
     /// (MODEL.md §6); these are diagnostics and never feed back into the motion. The result does
-    /// not depend on `exec`'s number of threads.
+    /// not depend on `exec`'s number of threads. (The integrator fuses this with its stage
+    /// updates, see [`crate::Rk4`]; both use the same per-agent code.)
     pub fn derivative(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
+        let stage = self.prepare(u, y, scratch, exec);
+        let Scratch { unit, kinetic, .. } = scratch;
+        let unit: &[Vec3] = unit;
+        exec.zip_chunks(&mut dy.q, &mut dy.p, kinetic, |c, dq, dp| {
+            let base = c * crate::parallel::CHUNK;
+            let mut sum = 0.0;
+            for (k, (dq, dp)) in dq.iter_mut().zip(dp.iter_mut()).enumerate() {
+                let (a, e) = self.agent(base + k, y, &stage, unit);
+                *dq = y.p[base + k];
+                *dp = a;
+                sum += e;
+            }
+            sum
+        });
+        let small = self.small_derivative(y, &stage, kinetic);
+        dy.target = small.target;
+        dy.frame = small.frame;
+        dy.dissipated = small.dissipated;
+    }
+
+    /// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means (computed
+    /// here, in chunks) and, for flocking, the unit positions (in `scratch`).
+    pub(crate) fn prepare(&self, u: &Vec3, y: &State, scratch: &mut Scratch, exec: &Exec) -> Stage {
         debug_assert_eq!(y.n(), self.spec.n);
         let s = &self.spec;
         let (qg, pg) = (y.target.q, y.target.p);
@@ -297,10 +334,7 @@ impl Model {
         } else {
             (*u, Vec3::zeros(), Vec3::zeros())
         };
-        dy.target.q = pg;
-        dy.target.p = ag;
-
-        let Scratch { unit, sums, kinetic, .. } = scratch;
+        let Scratch { unit, sums, .. } = scratch;
         let mean = match s.cooperation {
             Cooperation::MeanField => chunked_mean(exec, &y.q, sums) * if sphere { s.sigma } else { 1.0 },
             Cooperation::Pairwise(_) => Vec3::zeros(),
@@ -312,29 +346,33 @@ impl Model {
                 *x = q / dot(q, q).sqrt();
             }
         }
-        let f = Frame { qg, pg, w, w_dot, mean, mean_p, u: *u };
-        let unit: &[Vec3] = unit;
-        exec.zip_chunks(&mut dy.q, &mut dy.p, kinetic, |c, dq, dp| {
-            let base = c * crate::parallel::CHUNK;
-            let mut sum = 0.0;
-            for (k, (dq, dp)) in dq.iter_mut().zip(dp.iter_mut()).enumerate() {
-                let i = base + k;
-                let (a, e) = if sphere { self.sphere_agent(i, y, &f, unit) } else { self.flat_agent(i, y, &f) };
-                *dq = y.p[i];
-                *dp = a;
-                sum += e;
-            }
-            sum
-        });
+        Stage { f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u }, target_accel: ag, sphere }
+    }
+
+    /// The acceleration of agent `i` and its contribution to `2N E_k`.
+    #[inline(always)]
+    pub(crate) fn agent(&self, i: usize, y: &State, stage: &Stage, unit: &[Vec3]) -> (Vec3, f64) {
+        if stage.sphere {
+            self.sphere_agent(i, y, &stage.f, unit)
+        } else {
+            self.flat_agent(i, y, &stage.f)
+        }
+    }
+
+    /// The derivatives of the target, the moving frame and the dissipated energy, from the
+    /// chunk partials of the kinetic sum (combined in chunk order).
+    pub(crate) fn small_derivative(&self, y: &State, stage: &Stage, kinetic: &[f64]) -> Small {
         let mut total = 0.0;
-        for k in kinetic.iter() {
+        for k in kinetic {
             total += k;
         }
-        for (ds, col) in dy.frame.iter_mut().zip(&y.frame) {
-            *ds = cross(&w, col);
+        let w = stage.f.w;
+        Small {
+            target: crate::state::Body { q: y.target.p, p: stage.target_accel },
+            frame: [cross(&w, &y.frame[0]), cross(&w, &y.frame[1]), cross(&w, &y.frame[2])],
+            // 2 c_p E_k with E_k = (1/2N) Σ |v_i|².
+            dissipated: self.spec.c_p * total * self.inv_n,
         }
-        // 2 c_p E_k with E_k = (1/2N) Σ |v_i|².
-        dy.dissipated = s.c_p * total * self.inv_n;
     }
 
     /// The acceleration of agent `i` on the sphere and its `|v_i|²` in the moving frame.

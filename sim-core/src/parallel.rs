@@ -104,6 +104,40 @@ impl Exec {
         }
     }
 
+    /// Like [`Exec::zip_chunks`] over four slices of one length.
+    #[allow(clippy::too_many_arguments)]
+    pub fn zip4_chunks<A, B, C, D, T, F>(&self, a: &mut [A], b: &mut [B], c: &mut [C], d: &mut [D], out: &mut [T], f: F)
+    where
+        A: Send,
+        B: Send,
+        C: Send,
+        D: Send,
+        T: Send,
+        F: Fn(usize, &mut [A], &mut [B], &mut [C], &mut [D]) -> T + Sync + Send,
+    {
+        debug_assert!(a.len() == b.len() && b.len() == c.len() && c.len() == d.len());
+        debug_assert_eq!(out.len(), n_chunks(a.len()));
+        match self.pool_for(a.len()) {
+            None => {
+                let chunks =
+                    a.chunks_mut(CHUNK).zip(b.chunks_mut(CHUNK)).zip(c.chunks_mut(CHUNK)).zip(d.chunks_mut(CHUNK));
+                for (k, ((((a, b), c), d), o)) in chunks.zip(out.iter_mut()).enumerate() {
+                    *o = f(k, a, b, c, d);
+                }
+            }
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                a.par_chunks_mut(CHUNK)
+                    .zip(b.par_chunks_mut(CHUNK))
+                    .zip(c.par_chunks_mut(CHUNK))
+                    .zip(d.par_chunks_mut(CHUNK))
+                    .zip(out.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(k, ((((a, b), c), d), o))| *o = f(k, a, b, c, d));
+            }),
+        }
+    }
+
     /// Stores `f(chunk range c)` in `out[c]` for every chunk of `n` agents.
     pub fn map_chunks<T, F>(&self, n: usize, out: &mut [T], f: F)
     where

@@ -331,6 +331,10 @@ fn bad_initial_data_are_refused() {
     let mut spec = sc.model.spec().clone();
     spec.n = 0;
     assert!(Model::new(spec).is_err());
-    let e = World::new(sc.model.clone(), sc.initial.clone(), sim_core::StepConfig { dt: -1.0, projection: false, threads: 1 });
+    let e = World::new(
+        sc.model.clone(),
+        sc.initial.clone(),
+        sim_core::StepConfig { dt: -1.0, projection: false, threads: 1 },
+    );
     assert!(e.unwrap_err().to_string().contains("dt"));
 }
