@@ -118,8 +118,8 @@ fn pass(
                 aq[j] = dq;
                 ap[j] = dp;
             } else {
-                aq[j] = aq[j] + dq * 2.0;
-                ap[j] = ap[j] + dp * 2.0;
+                aq[j] += dq * 2.0;
+                ap[j] += dp * 2.0;
             }
             sum += e;
         }
