@@ -142,6 +142,7 @@ pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
     let combine = |(a, pa): (u64, u64), (b, pb): (u64, u64)| (a.wrapping_mul(pb).wrapping_add(b), pa.wrapping_mul(pb));
     let target = (lanes(std::iter::once(bits(&state.target.q, &state.target.p))), PRIME);
     let agents = exec.reduce_chunks(
+        crate::parallel::CHUNK,
         state.n(),
         (0u64, 1u64),
         |range| (lanes(range.map(|i| bits(&state.q[i], &state.p[i]))), PRIME),

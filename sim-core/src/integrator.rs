@@ -9,7 +9,7 @@
 
 use crate::geometry::Vec3;
 use crate::model::{Model, Scratch, Small};
-use crate::parallel::{Exec, CHUNK};
+use crate::parallel::Exec;
 use crate::state::State;
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
@@ -43,13 +43,14 @@ impl Input<'_> {
 }
 
 impl Rk4 {
-    /// Buffers for `n` agents.
-    pub fn new(n: usize) -> Self {
+    /// Buffers for `model`'s agents.
+    pub fn new(model: &Model) -> Self {
+        let n = model.n();
         Rk4 {
             stage: [State::zeros_like(n), State::zeros_like(n)],
             acc_q: vec![Vec3::zeros(); n],
             acc_p: vec![Vec3::zeros(); n],
-            scratch: Scratch::new(n),
+            scratch: Scratch::new(n, model.chunk()),
         }
     }
 
@@ -105,8 +106,9 @@ fn pass(
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    exec.zip4_chunks(&mut next.q, &mut next.p, acc_q, acc_p, kinetic, |c, nq, np, aq, ap| {
-        let base = c * CHUNK;
+    let chunk = model.chunk();
+    exec.zip4_chunks(chunk, &mut next.q, &mut next.p, acc_q, acc_p, kinetic, |c, nq, np, aq, ap| {
+        let base = c * chunk;
         let mut sum = 0.0;
         for j in 0..nq.len() {
             let i = base + j;
@@ -144,8 +146,9 @@ fn finish(
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    exec.zip4_chunks(&mut y.q, &mut y.p, acc_q, acc_p, kinetic, |c, yq, yp, aq, ap| {
-        let base = c * CHUNK;
+    let chunk = model.chunk();
+    exec.zip4_chunks(chunk, &mut y.q, &mut y.p, acc_q, acc_p, kinetic, |c, yq, yp, aq, ap| {
+        let base = c * chunk;
         let mut sum = 0.0;
         for j in 0..yq.len() {
             let i = base + j;

@@ -184,9 +184,9 @@ pub struct Scratch {
 }
 
 impl Scratch {
-    /// Scratch sized for `n` agents.
-    pub fn new(n: usize) -> Self {
-        let k = n_chunks(n);
+    /// Scratch for `n` agents in chunks of `chunk` (see [`Model::chunk`]).
+    pub fn new(n: usize, chunk: usize) -> Self {
+        let k = n_chunks(n, chunk);
         Scratch { unit: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k] }
     }
 }
@@ -291,6 +291,16 @@ impl Model {
         self.spec.n
     }
 
+    /// Agents per chunk of parallel work: small when every agent sums over all the others.
+    pub fn chunk(&self) -> usize {
+        let quadratic = self.spec.psi != 0.0 || matches!(self.spec.cooperation, Cooperation::Pairwise(_));
+        if quadratic {
+            crate::parallel::PAIRWISE_CHUNK
+        } else {
+            crate::parallel::CHUNK
+        }
+    }
+
     /// Writes `dy = f(y)` for the input `u = u_γ(t)`. Allocates nothing.
     ///
     /// `dy` also receives the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
@@ -301,8 +311,9 @@ impl Model {
         let stage = self.prepare(u, y, scratch, exec);
         let Scratch { unit, kinetic, .. } = scratch;
         let unit: &[Vec3] = unit;
-        exec.zip_chunks(&mut dy.q, &mut dy.p, kinetic, |c, dq, dp| {
-            let base = c * crate::parallel::CHUNK;
+        let chunk = self.chunk();
+        exec.zip_chunks(chunk, &mut dy.q, &mut dy.p, kinetic, |c, dq, dp| {
+            let base = c * chunk;
             let mut sum = 0.0;
             for (k, (dq, dp)) in dq.iter_mut().zip(dp.iter_mut()).enumerate() {
                 let (a, e) = self.agent(base + k, y, &stage, unit);
@@ -336,10 +347,10 @@ impl Model {
         };
         let Scratch { unit, sums, .. } = scratch;
         let mean = match s.cooperation {
-            Cooperation::MeanField => chunked_mean(exec, &y.q, sums) * if sphere { s.sigma } else { 1.0 },
+            Cooperation::MeanField => chunked_mean(exec, self.chunk(), &y.q, sums) * if sphere { s.sigma } else { 1.0 },
             Cooperation::Pairwise(_) => Vec3::zeros(),
         };
-        let mean_p = if s.psi != 0.0 && !sphere { chunked_mean(exec, &y.p, sums) } else { Vec3::zeros() };
+        let mean_p = if s.psi != 0.0 && !sphere { chunked_mean(exec, self.chunk(), &y.p, sums) } else { Vec3::zeros() };
         if s.psi != 0.0 && sphere {
             // O(N) against the O(N²) flocking sum it serves: serial is fine.
             for (x, q) in unit.iter_mut().zip(&y.q) {
@@ -485,8 +496,8 @@ fn flocking_sphere(i: usize, x: &[Vec3], p: &[Vec3]) -> Vec3 {
 }
 
 /// The mean of the vectors: chunk sums in index order, combined in chunk order.
-fn chunked_mean(exec: &Exec, v: &[Vec3], sums: &mut [Vec3]) -> Vec3 {
-    exec.map_chunks(v.len(), sums, |range| {
+fn chunked_mean(exec: &Exec, chunk: usize, v: &[Vec3], sums: &mut [Vec3]) -> Vec3 {
+    exec.map_chunks(chunk, v.len(), sums, |range| {
         let mut sum = Vec3::zeros();
         for x in &v[range] {
             sum += x;

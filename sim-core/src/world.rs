@@ -78,7 +78,7 @@ impl World {
         } else if config.projection {
             return Err(WorldError::ProjectionOnFlat);
         }
-        let rk4 = Rk4::new(model.n());
+        let rk4 = Rk4::new(&model);
         let exec = Exec::with_threads(config.threads)?;
         Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec })
     }
@@ -94,7 +94,7 @@ impl World {
             _ => Input::Law(law),
         };
         // One entry into the thread pool per step; the stages' chunk loops run inside it.
-        exec.install(model.n(), || rk4.step(model, input, t, dt, state, exec));
+        exec.install(model.n(), model.chunk(), || rk4.step(model, input, t, dt, state, exec));
         if self.config.projection {
             self.state.project();
         }

@@ -160,7 +160,7 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
         spec.sigma = 0.0;
         let model = Model::new(spec).unwrap();
         let mut dy = State::zeros_like(model.n());
-        let mut scratch = sim_core::model::Scratch::new(model.n());
+        let mut scratch = sim_core::model::Scratch::new(model.n(), model.chunk());
         let u = Vec3::new(0.5, 0.0, 0.5);
         model.derivative(&u, &sc.initial, &mut dy, &mut scratch, &sim_core::parallel::Exec::serial());
         (dy.p, dy.target.p)

@@ -529,6 +529,26 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Publishes one snapshot without an intermediate copy: loans a sample of `n` agents in shared
+/// memory, writes the header and `agent(i)` for every i straight into it, stamps `publish_ns`
+/// last, sends, and notifies blocked subscribers. Returns the number of subscribers reached.
+pub fn publish_snapshot(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, [AgentState], SnapshotHeader>,
+    notifier: &iceoryx2::port::notifier::Notifier<ipc::Service>,
+    header: SnapshotHeader,
+    n: usize,
+    agent: impl FnMut(usize) -> AgentState,
+) -> Result<usize, String> {
+    let mut sample = publisher.loan_slice_uninit(n).map_err(|e| format!("loan: {e:?}"))?;
+    *sample.user_header_mut() = header;
+    let mut sample = sample.write_from_fn(agent);
+    sample.user_header_mut().publish_ns = monotonic_ns();
+    let reached = sample.send().map_err(|e| format!("send: {e:?}"))?;
+    // A missed wake-up only delays a subscriber until its next deadline; it is not an error.
+    let _ = notifier.notify();
+    Ok(reached)
+}
+
 /// Settings of one server instance shared by every process that talks to it.
 #[derive(Debug, Clone)]
 pub struct Instance {

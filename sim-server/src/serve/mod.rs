@@ -376,12 +376,8 @@ impl Session {
             anchor: st.anchor.into(),
             dissipated: st.dissipated,
         };
-        let result = ports.snapshots.loan_slice_uninit(st.n()).map_err(|e| format!("{e:?}")).and_then(|mut sample| {
-            *sample.user_header_mut() = header;
-            // Written straight into shared memory, no intermediate copy of the state.
-            let mut sample = sample.write_from_fn(|i| AgentState { q: st.q[i].into(), p: st.p[i].into() });
-            sample.user_header_mut().publish_ns = sim_protocol::monotonic_ns();
-            sample.send().map_err(|e| format!("{e:?}"))
+        let result = sim_protocol::publish_snapshot(&ports.snapshots, &ports.snapshot_event, header, st.n(), |i| {
+            AgentState { q: st.q[i].into(), p: st.p[i].into() }
         });
         if let Err(e) = result {
             self.publish_errors += 1;
@@ -389,7 +385,6 @@ impl Session {
                 warn!("cannot publish snapshot {}: {e} ({} failures so far)", header.step, self.publish_errors);
             }
         }
-        let _ = ports.snapshot_event.notify();
     }
 
     fn publish_now(&mut self, ports: &Ports) {
