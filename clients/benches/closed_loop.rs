@@ -130,13 +130,16 @@ fn lockstep(rounds: usize) -> Histogram<u64> {
     let server = exe.parent().and_then(|d| d.parent()).unwrap().join("sim-server");
     assert!(server.exists(), "{} is missing: cargo build --release --workspace --bins", server.display());
     let prefix = format!("ls_{}_", std::process::id());
-    let mut child = Command::new(&server)
+    let child = Command::new(&server)
         .args(["serve", "--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"])
+        // Far beyond the rounds measured: at --until the server holds and the loop would stall.
+        .args(["--until", "100000"])
         .args(["--instance", "bench", "--prefix", &prefix])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .spawn()
         .unwrap();
+    let mut child = KillOnDrop(child);
     let mut conn = Connection::connect("bench", Some(&prefix), 9, Duration::from_secs(10)).unwrap();
     conn.join(Duration::from_secs(5), Policy::Abort).unwrap();
     let mut h = histogram();
@@ -153,8 +156,18 @@ fn lockstep(rounds: usize) -> Histogram<u64> {
     }
     let _ = conn.simple(sim_client::sim_protocol::ControlKind::Shutdown, 0);
     drop(conn);
-    let _ = child.wait();
+    let _ = child.0.wait();
     h
+}
+
+/// The server process dies with the benchmark, whatever happens.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
 fn main() {
