@@ -371,6 +371,18 @@ pub fn lost(err: ClientError) -> ClientError {
     }
 }
 
+/// The end of every client binary's `main`: the exit code of `result`, or the error printed
+/// with its causes (`{:#}`) after the program's name, and exit code 2.
+pub fn exit_with(program: &str, result: anyhow::Result<std::process::ExitCode>) -> std::process::ExitCode {
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("{program}: error: {err:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
 /// The status of an ack as an enum (unknown values as `None`).
 pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
     AckStatus::from_u32(ack.status)

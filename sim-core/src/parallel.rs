@@ -110,6 +110,21 @@ impl Exec {
         }
     }
 
+    /// Calls `f(c, &mut a[chunk c])` for every chunk of `chunk` elements.
+    pub fn chunks_mut<A, F>(&self, chunk: usize, a: &mut [A], f: F)
+    where
+        A: Send,
+        F: Fn(usize, &mut [A]) + Sync + Send,
+    {
+        match self.pool_for(a.len(), chunk) {
+            None => a.chunks_mut(chunk).enumerate().for_each(|(c, a)| f(c, a)),
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                a.par_chunks_mut(chunk).enumerate().for_each(|(c, a)| f(c, a));
+            }),
+        }
+    }
+
     /// Like [`Exec::zip_chunks`] over four slices of one length.
     #[allow(clippy::too_many_arguments)]
     pub fn zip4_chunks<A, B, C, D, T, F>(

@@ -160,6 +160,19 @@ impl World {
         Ok(())
     }
 
+    /// Writes `out[i] = f(i, q_i, p_i)` for every agent, on the world's threads (for exporting
+    /// the state, e.g. into a shared-memory snapshot, without an intermediate copy).
+    pub fn export_agents<T: Send>(&self, out: &mut [T], f: impl Fn(usize, &Vec3, &Vec3) -> T + Sync + Send) {
+        assert_eq!(out.len(), self.state.n(), "one output slot per agent");
+        let st = &self.state;
+        self.exec.chunks_mut(crate::parallel::CHUNK, out, |c, slots| {
+            let base = c * crate::parallel::CHUNK;
+            for (j, slot) in slots.iter_mut().enumerate() {
+                *slot = f(base + j, &st.q[base + j], &st.p[base + j]);
+            }
+        });
+    }
+
     /// FNV-1a over the exact bits of the motion (target, agents), a determinism fingerprint.
     pub fn state_hash(&self) -> u64 {
         crate::diagnostics::state_hash(&self.state, &self.exec)

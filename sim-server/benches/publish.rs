@@ -44,10 +44,12 @@ fn ports(n: usize) -> Ports {
 fn publish(p: &Ports, w: &World) {
     let st = w.state();
     let header = SnapshotHeader { step: w.step_index(), n: st.n() as u64, ..Default::default() };
-    sim_protocol::publish_snapshot(&p.publisher, &p.notifier, header, st.n(), |i| AgentState {
-        q: st.q[i].into(),
-        p: st.p[i].into(),
-    })
+    // SAFETY: `export_agents` writes every slot, as the server does.
+    unsafe {
+        sim_protocol::publish_snapshot(&p.publisher, &p.notifier, header, st.n(), |slots| {
+            w.export_agents(slots, |_, q, p| std::mem::MaybeUninit::new(AgentState { q: (*q).into(), p: (*p).into() }))
+        })
+    }
     .unwrap();
     // The subscriber takes the sample and returns it, as a monitor does.
     while let Ok(Some(s)) = p.subscriber.receive() {
@@ -61,9 +63,12 @@ fn snapshot_vs_memcpy(c: &mut Criterion) {
     for n in [6usize, 1_000, 100_000, 1_000_000] {
         let bytes = n * std::mem::size_of::<AgentState>();
         g.throughput(Throughput::Bytes(bytes as u64));
-        let w = world(n, 1);
         let p = ports(n);
-        g.bench_with_input(BenchmarkId::new("loan_fill_send_notify", n), &n, |b, _| b.iter(|| publish(&p, &w)));
+        for threads in [1, 2] {
+            let w = world(n, threads);
+            let id = BenchmarkId::new(format!("loan_fill_send_notify_{threads}t"), n);
+            g.bench_with_input(id, &n, |b, _| b.iter(|| publish(&p, &w)));
+        }
         let src = vec![1u8; bytes];
         let mut dst = vec![0u8; bytes];
         g.bench_with_input(BenchmarkId::new("memcpy", n), &n, |b, _| {

@@ -152,11 +152,5 @@ fn run() -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(code) => code,
-        Err(err) => {
-            eprintln!("sim-demo: error: {err:#}");
-            ExitCode::from(2)
-        }
-    }
+    sim_client::exit_with("sim-demo", run())
 }

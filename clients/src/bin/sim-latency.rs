@@ -128,11 +128,5 @@ fn run() -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(code) => code,
-        Err(err) => {
-            eprintln!("sim-latency: error: {err:#}");
-            ExitCode::from(2)
-        }
-    }
+    sim_client::exit_with("sim-latency", run())
 }

@@ -156,11 +156,5 @@ fn run() -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(code) => code,
-        Err(err) => {
-            eprintln!("sim-monitor: error: {err:#}");
-            ExitCode::from(2)
-        }
-    }
+    sim_client::exit_with("sim-monitor", run())
 }

@@ -530,18 +530,26 @@ pub fn monotonic_ns() -> u64 {
 }
 
 /// Publishes one snapshot without an intermediate copy: loans a sample of `n` agents in shared
-/// memory, writes the header and `agent(i)` for every i straight into it, stamps `publish_ns`
-/// last, sends, and notifies blocked subscribers. Returns the number of subscribers reached.
-pub fn publish_snapshot(
+/// memory, writes the header, lets `fill` write the agents straight into it, stamps
+/// `publish_ns` last, sends, and notifies blocked subscribers. Returns the number of
+/// subscribers reached.
+///
+/// # Safety
+///
+/// `fill` must initialise every element of the slice it is given (it may do so on several
+/// threads); the sample is sent as initialised afterwards.
+pub unsafe fn publish_snapshot(
     publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, [AgentState], SnapshotHeader>,
     notifier: &iceoryx2::port::notifier::Notifier<ipc::Service>,
     header: SnapshotHeader,
     n: usize,
-    agent: impl FnMut(usize) -> AgentState,
+    fill: impl FnOnce(&mut [core::mem::MaybeUninit<AgentState>]),
 ) -> Result<usize, String> {
     let mut sample = publisher.loan_slice_uninit(n).map_err(|e| format!("loan: {e:?}"))?;
     *sample.user_header_mut() = header;
-    let mut sample = sample.write_from_fn(agent);
+    fill(sample.payload_mut());
+    // SAFETY: the caller's contract: `fill` initialised all n elements.
+    let mut sample = unsafe { sample.assume_init() };
     sample.user_header_mut().publish_ns = monotonic_ns();
     let reached = sample.send().map_err(|e| format!("send: {e:?}"))?;
     // A missed wake-up only delays a subscriber until its next deadline; it is not an error.

@@ -25,6 +25,7 @@ use sim_protocol::{
     FLAG_PAUSED, MAX_SOURCES,
 };
 use std::collections::BTreeMap;
+use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -376,9 +377,13 @@ impl Session {
             anchor: st.anchor.into(),
             dissipated: st.dissipated,
         };
-        let result = sim_protocol::publish_snapshot(&ports.snapshots, &ports.snapshot_event, header, st.n(), |i| {
-            AgentState { q: st.q[i].into(), p: st.p[i].into() }
-        });
+        let world = &self.world;
+        // SAFETY: `export_agents` writes every one of the n slots (it asserts the length).
+        let result = unsafe {
+            sim_protocol::publish_snapshot(&ports.snapshots, &ports.snapshot_event, header, st.n(), |slots| {
+                world.export_agents(slots, |_, q, p| MaybeUninit::new(AgentState { q: (*q).into(), p: (*p).into() }))
+            })
+        };
         if let Err(e) = result {
             self.publish_errors += 1;
             if self.publish_errors.is_power_of_two() {
