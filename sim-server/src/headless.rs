@@ -200,5 +200,8 @@ fn summary(
         last.energy + last.dissipated - initial.energy - initial.dissipated
     );
     let _ = writeln!(s, "drift           |q|-1: {:.3e} agents, {:.3e} target", last.norm_drift, last.target_norm_drift);
+    if !world.state().is_finite() {
+        let _ = writeln!(s, "warning         the state is no longer finite (the integration blew up): reduce dt");
+    }
     s
 }

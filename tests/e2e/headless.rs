@@ -157,3 +157,11 @@ fn sim_core_scenario_text() -> String {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper-complete-exact.toml");
     std::fs::read_to_string(path).unwrap()
 }
+
+#[test]
+fn a_blown_up_run_says_so_instead_of_failing() {
+    // k0 = 1e4 is stiff (frequency 100): dt = 0.05 is far beyond RK4's stability limit.
+    let out = sim_server(&["run", "--scenario", "paper-no-alignment-feedback", "--dt", "0.05", "--until", "20"]);
+    assert!(out.status.success(), "the step never fails: {}", stderr(&out));
+    assert!(stdout(&out).contains("no longer finite"), "{}", stdout(&out));
+}
