@@ -160,11 +160,6 @@ impl TargetLaw {
             TargetLaw::External => *held,
         }
     }
-
-    /// Whether the input changes within a step (then RK4 evaluates it at each stage time).
-    pub fn is_builtin(&self) -> bool {
-        !matches!(self, TargetLaw::External)
-    }
 }
 
 /// Validated parameters and the right-hand side of the ODE.
