@@ -53,11 +53,11 @@ impl Metrics {
             target_tangent_drift: dot(&qg, &pg).abs(),
             dissipated: state.dissipated,
         };
-        for (q, p) in state.q.iter().zip(&state.p) {
+        for (q, p) in state.q.iter().zip(state.p.iter()) {
             m.d = m.d.max((q - qg).norm());
             m.d_p = m.d_p.max((p - pg).norm());
             m.norm_drift = m.norm_drift.max((q.norm() - 1.0).abs());
-            m.tangent_drift = m.tangent_drift.max(dot(q, p).abs());
+            m.tangent_drift = m.tangent_drift.max(dot(&q, &p).abs());
         }
         m
     }
@@ -90,10 +90,10 @@ pub fn energy(spec: &ModelSpec, state: &State) -> f64 {
     let mut bonding = 0.0;
     let mut sum_x = Vec3::zeros();
     let mut sum_x2 = 0.0;
-    for (q, p) in state.q.iter().zip(&state.p) {
+    for (q, p) in state.q.iter().zip(state.p.iter()) {
         let (x, v, xg) = match spec.geometry {
             Geometry::Sphere => {
-                (state.frame_transpose_mul(q), state.frame_transpose_mul(&(p - cross(&w, q))), state.anchor)
+                (state.frame_transpose_mul(&q), state.frame_transpose_mul(&(p - cross(&w, &q))), state.anchor)
             }
             Geometry::Flat => (q - qg, p - pg, Vec3::zeros()),
         };
@@ -145,7 +145,7 @@ pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
         crate::parallel::CHUNK,
         state.n(),
         (0u64, 1u64),
-        |range| (lanes(range.map(|i| bits(&state.q[i], &state.p[i]))), PRIME),
+        |range| (lanes(range.map(|i| bits(&state.q.get(i), &state.p.get(i)))), PRIME),
         combine,
     );
     combine(target, agents).0

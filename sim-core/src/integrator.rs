@@ -11,6 +11,7 @@ use crate::geometry::Vec3;
 use crate::model::{Model, Scratch, Small};
 use crate::parallel::Exec;
 use crate::state::State;
+use crate::vectors::{SlicesMut, Vectors};
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
 #[derive(Debug, Clone)]
@@ -18,8 +19,8 @@ pub struct Rk4 {
     /// Stage inputs, used alternately.
     stage: [State; 2],
     /// `k1 + 2 k2 + 2 k3 + ...` of the agents so far.
-    acc_q: Vec<Vec3>,
-    acc_p: Vec<Vec3>,
+    acc_q: Vectors,
+    acc_p: Vectors,
     scratch: Scratch,
 }
 
@@ -48,8 +49,8 @@ impl Rk4 {
         let n = model.n();
         Rk4 {
             stage: [State::zeros_like(n), State::zeros_like(n)],
-            acc_q: vec![Vec3::zeros(); n],
-            acc_p: vec![Vec3::zeros(); n],
+            acc_q: Vectors::zeros(n),
+            acc_p: Vectors::zeros(n),
             scratch: Scratch::new(n, model.chunk()),
         }
     }
@@ -96,8 +97,8 @@ fn pass(
     input: &State,
     y: &State,
     next: &mut State,
-    acc_q: &mut [Vec3],
-    acc_p: &mut [Vec3],
+    acc_q: &mut Vectors,
+    acc_p: &mut Vectors,
     scratch: &mut Scratch,
     exec: &Exec,
     h: f64,
@@ -107,25 +108,22 @@ fn pass(
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
     let chunk = model.chunk();
-    exec.zip4_chunks(chunk, &mut next.q, &mut next.p, acc_q, acc_p, kinetic, |c, nq, np, aq, ap| {
+    let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
+    exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
         let base = c * chunk;
-        let mut sum = 0.0;
-        for j in 0..nq.len() {
-            let i = base + j;
-            let (dp, e) = model.agent(i, input, &stage, unit);
-            let dq = input.p[i];
-            nq[j] = y.q[i] + dq * h;
-            np[j] = y.p[i] + dp * h;
-            if first {
-                aq[j] = dq;
-                ap[j] = dp;
-            } else {
-                aq[j] += dq * 2.0;
-                ap[j] += dp * 2.0;
+        model.for_blocks(&stage, input, base..base + nq.len(), unit, exec.unit(), |start, block, len| {
+            let (i, j) = (base + start, start..start + len);
+            let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
+            let yp = yp.range(i..i + len);
+            let (nq, np, aq, ap) = (part(&mut nq, &j), part(&mut np, &j), part(&mut aq, &j), part(&mut ap, &j));
+            let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
+            for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
+                stage_update(n, a, y, d, h, first);
             }
-            sum += e;
-        }
-        sum
+            for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
+                stage_update(n, a, y, d, h, first);
+            }
+        })
     });
     model.small_derivative(input, &stage, kinetic)
 }
@@ -137,8 +135,8 @@ fn finish(
     u: &Vec3,
     input: &State,
     y: &mut State,
-    acc_q: &mut [Vec3],
-    acc_p: &mut [Vec3],
+    acc_q: &mut Vectors,
+    acc_p: &mut Vectors,
     scratch: &mut Scratch,
     exec: &Exec,
     h6: f64,
@@ -147,18 +145,61 @@ fn finish(
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
     let chunk = model.chunk();
-    exec.zip4_chunks(chunk, &mut y.q, &mut y.p, acc_q, acc_p, kinetic, |c, yq, yp, aq, ap| {
+    let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
+    exec.map_chunks(chunk, parts, kinetic, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
         let base = c * chunk;
-        let mut sum = 0.0;
-        for j in 0..yq.len() {
-            let i = base + j;
-            let (dp, e) = model.agent(i, input, &stage, unit);
-            let dq = input.p[i];
-            yq[j] += (aq[j] + dq) * h6;
-            yp[j] += (ap[j] + dp) * h6;
-            sum += e;
-        }
-        sum
+        model.for_blocks(&stage, input, base..base + yq.len(), unit, exec.unit(), |start, block, len| {
+            let (i, j) = (base + start, start..start + len);
+            let dq = input.p.slices().range(i..i + len);
+            let (yq, yp, aq, ap) = (part(&mut yq, &j), part(&mut yp, &j), part(&mut aq, &j), part(&mut ap, &j));
+            let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
+            for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
+                final_update(y, a, d, h6);
+            }
+            for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
+                final_update(y, a, d, h6);
+            }
+        })
     });
     model.small_derivative(input, &stage, kinetic)
+}
+
+/// The components of agents `j` of a chunk.
+#[inline(always)]
+fn part<'a>(s: &'a mut SlicesMut<'_>, j: &std::ops::Range<usize>) -> [&'a mut [f64]; 3] {
+    [&mut s.x[j.clone()], &mut s.y[j.clone()], &mut s.z[j.clone()]]
+}
+
+/// The three components of four arrays, component by component.
+#[inline(always)]
+fn zip4<A, B, C, D>(a: [A; 3], b: [B; 3], c: [C; 3], d: [D; 3]) -> impl Iterator<Item = (A, B, C, D)> {
+    a.into_iter().zip(b).zip(c).zip(d).map(|(((a, b), c), d)| (a, b, c, d))
+}
+
+/// One component of a stage 1–3 update: `next = y + d·h`, and `acc = d` (stage 1) or
+/// `acc += d·2`.
+#[inline(always)]
+fn stage_update(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64, first: bool) {
+    let n = next.len();
+    let (acc, y, d) = (&mut acc[..n], &y[..n], &d[..n]);
+    for j in 0..n {
+        next[j] = y[j] + d[j] * h;
+    }
+    if first {
+        acc.copy_from_slice(d);
+    } else {
+        for j in 0..n {
+            acc[j] += d[j] * 2.0;
+        }
+    }
+}
+
+/// One component of the final update: `y += (acc + d)·h6`.
+#[inline(always)]
+fn final_update(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) {
+    let n = y.len();
+    let (acc, d) = (&acc[..n], &d[..n]);
+    for j in 0..n {
+        y[j] += (acc[j] + d[j]) * h6;
+    }
 }

@@ -8,7 +8,7 @@
 //!   cooperative control through the mean field or a distance [`Kernel`], bonding `c_q`, velocity
 //!   alignment `c_p` through the operator P, flocking ψ through Rodrigues' R, feedback `k0`, and the
 //!   [`ControlLaw`]s `none`, `paper` and `exact`).
-//! - [`State`] holds the target and the agents (SoA) and the moving frame of Section 5.1; the RK4
+//! - [`State`] holds the target and the agents (by component: [`Vectors`]) and the moving frame of Section 5.1; the RK4
 //!   stage buffers live apart in [`Rk4`].
 //! - [`World`] is a run: `t = step · dt` from an integer step counter; [`World::step`] cannot fail.
 //! - [`Scenario`] turns a TOML scenario plus `--set` overrides into a world, [`scenario::BUILTIN`]
@@ -34,7 +34,9 @@ pub mod model;
 pub mod parallel;
 pub mod records;
 pub mod scenario;
+pub mod simd;
 pub mod state;
+pub mod vectors;
 pub mod world;
 
 pub use diagnostics::{fit_decay_rate, DecayFit, Metrics, Prediction};
@@ -42,5 +44,7 @@ pub use geometry::Vec3;
 pub use integrator::Rk4;
 pub use model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
 pub use scenario::{Scenario, ScenarioError};
+pub use simd::{VectorUnit, VectorUnitError};
 pub use state::{Body, InitialMode, State, StateError};
+pub use vectors::Vectors;
 pub use world::{StepConfig, World, WorldError};

@@ -3,7 +3,10 @@
 
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
 use crate::parallel::{n_chunks, Exec};
+use crate::simd::{multiversion, VectorUnit};
 use crate::state::State;
+use crate::vectors::{Slices, Vectors};
+use std::ops::Range;
 use thiserror::Error;
 
 /// Which space the bodies live in.
@@ -139,6 +142,25 @@ impl Geometry {
 }
 
 impl ControlLaw {
+    /// The law as a const generic parameter of the vectorised agent loop.
+    const fn code(self) -> u8 {
+        match self {
+            ControlLaw::None => 0,
+            ControlLaw::Paper => 1,
+            ControlLaw::Exact => 2,
+            ControlLaw::MatchTarget => 3,
+        }
+    }
+
+    const fn from_code(code: u8) -> Self {
+        match code {
+            0 => ControlLaw::None,
+            1 => ControlLaw::Paper,
+            2 => ControlLaw::Exact,
+            _ => ControlLaw::MatchTarget,
+        }
+    }
+
     /// The scenario name of the law.
     pub fn name(self) -> &'static str {
         match self {
@@ -191,6 +213,38 @@ pub(crate) struct Stage {
     f: Frame,
     target_accel: Vec3,
     sphere: bool,
+    /// Every agent's acceleration depends only on its own (q, p) and on `f` (the mean field
+    /// without flocking on the sphere): the agent loop is then branch-free and vectorises.
+    local_sphere: bool,
+}
+
+/// Agents per [`Block`].
+pub(crate) const BLOCK: usize = 256;
+
+/// The accelerations and kinetic terms of up to [`BLOCK`] consecutive agents: the stage's
+/// derivative, short-lived and small enough to stay in L1.
+pub(crate) struct Block {
+    pub(crate) ax: [f64; BLOCK],
+    pub(crate) ay: [f64; BLOCK],
+    pub(crate) az: [f64; BLOCK],
+    e: [f64; BLOCK],
+}
+
+impl Block {
+    pub(crate) fn new() -> Self {
+        Block { ax: [0.0; BLOCK], ay: [0.0; BLOCK], az: [0.0; BLOCK], e: [0.0; BLOCK] }
+    }
+
+    fn set(&mut self, j: usize, a: Vec3, e: f64) {
+        self.ax[j] = a.x;
+        self.ay[j] = a.y;
+        self.az[j] = a.z;
+        self.e[j] = e;
+    }
+
+    pub(crate) fn get(&self, j: usize) -> Vec3 {
+        Vec3::new(self.ax[j], self.ay[j], self.az[j])
+    }
 }
 
 /// The derivatives of the few non-agent variables.
@@ -211,6 +265,8 @@ struct Frame {
     mean: Vec3,
     mean_p: Vec3,
     u: Vec3,
+    /// The moving frame S of the stage (for the kinetic term `Sᵀ v`).
+    frame: [Vec3; 3],
 }
 
 fn finite(field: &'static str, value: f64) -> Result<f64, ParamsError> {
@@ -307,16 +363,14 @@ impl Model {
         let Scratch { unit, kinetic, .. } = scratch;
         let unit: &[Vec3] = unit;
         let chunk = self.chunk();
-        exec.zip_chunks(chunk, &mut dy.q, &mut dy.p, kinetic, |c, dq, dp| {
+        exec.map_chunks(chunk, (&mut dy.q, &mut dy.p), kinetic, |c, (mut dq, mut dp)| {
             let base = c * chunk;
-            let mut sum = 0.0;
-            for (k, (dq, dp)) in dq.iter_mut().zip(dp.iter_mut()).enumerate() {
-                let (a, e) = self.agent(base + k, y, &stage, unit);
-                *dq = y.p[base + k];
-                *dp = a;
-                sum += e;
-            }
-            sum
+            self.for_blocks(&stage, y, base..base + dq.len(), unit, exec.unit(), |start, block, len| {
+                for j in 0..len {
+                    dq.set(start + j, y.p.get(base + start + j));
+                    dp.set(start + j, block.get(j));
+                }
+            })
         });
         let small = self.small_derivative(y, &stage, kinetic);
         dy.target = small.target;
@@ -348,11 +402,70 @@ impl Model {
         let mean_p = if s.psi != 0.0 && !sphere { chunked_mean(exec, self.chunk(), &y.p, sums) } else { Vec3::zeros() };
         if s.psi != 0.0 && sphere {
             // O(N) against the O(N²) flocking sum it serves: serial is fine.
-            for (x, q) in unit.iter_mut().zip(&y.q) {
-                *x = q / dot(q, q).sqrt();
+            for (x, q) in unit.iter_mut().zip(y.q.iter()) {
+                *x = q / dot(&q, &q).sqrt();
             }
         }
-        Stage { f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u }, target_accel: ag, sphere }
+        let local_sphere = sphere && s.cooperation == Cooperation::MeanField && s.psi == 0.0;
+        Stage {
+            f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u, frame: y.frame },
+            target_accel: ag,
+            sphere,
+            local_sphere,
+        }
+    }
+
+    /// Computes the accelerations of the agents `range` of `y`, [`BLOCK`] at a time, hands each
+    /// block to `visit(offset in range, block, length)`, and returns the kinetic sum over the
+    /// range in index order.
+    #[inline(always)]
+    pub(crate) fn for_blocks(
+        &self,
+        stage: &Stage,
+        y: &State,
+        range: Range<usize>,
+        unit: &[Vec3],
+        vector_unit: VectorUnit,
+        mut visit: impl FnMut(usize, &Block, usize),
+    ) -> f64 {
+        let mut block = Block::new();
+        let mut sum = 0.0;
+        for start in range.clone().step_by(BLOCK) {
+            let end = (start + BLOCK).min(range.end);
+            let len = end - start;
+            if stage.local_sphere {
+                let (q, p) = (y.q.slices().range(start..end), y.p.slices().range(start..end));
+                let k0 = self.spec.k0 != 0.0;
+                // One loop per law and feedback, each without branches (and vectorised).
+                const NONE: u8 = ControlLaw::None.code();
+                const PAPER: u8 = ControlLaw::Paper.code();
+                const EXACT: u8 = ControlLaw::Exact.code();
+                let f = &stage.f;
+                let out = &mut block;
+                match (self.spec.law, k0) {
+                    (ControlLaw::None | ControlLaw::MatchTarget, false) => {
+                        local_sphere::<NONE, false>(vector_unit, self, f, q, p, out)
+                    }
+                    (ControlLaw::None | ControlLaw::MatchTarget, true) => {
+                        local_sphere::<NONE, true>(vector_unit, self, f, q, p, out)
+                    }
+                    (ControlLaw::Paper, false) => local_sphere::<PAPER, false>(vector_unit, self, f, q, p, out),
+                    (ControlLaw::Paper, true) => local_sphere::<PAPER, true>(vector_unit, self, f, q, p, out),
+                    (ControlLaw::Exact, false) => local_sphere::<EXACT, false>(vector_unit, self, f, q, p, out),
+                    (ControlLaw::Exact, true) => local_sphere::<EXACT, true>(vector_unit, self, f, q, p, out),
+                }
+            } else {
+                for (j, i) in (start..end).enumerate() {
+                    let (a, e) = self.agent(i, y, stage, unit);
+                    block.set(j, a, e);
+                }
+            }
+            visit(start - range.start, &block, len);
+            for e in &block.e[..len] {
+                sum += e;
+            }
+        }
+        sum
     }
 
     /// The acceleration of agent `i` and its contribution to `2N E_k`.
@@ -385,16 +498,38 @@ impl Model {
     #[inline(always)]
     fn sphere_agent(&self, i: usize, y: &State, f: &Frame, unit: &[Vec3]) -> (Vec3, f64) {
         let s = &self.spec;
-        let (q, p) = (y.q[i], y.p[i]);
-        let qq = dot(&q, &q);
-        let mut a = q * (-dot(&p, &p) / qq);
-        a += match s.cooperation {
-            Cooperation::MeanField => f.mean * qq - q * dot(&q, &f.mean),
+        let (q, p) = (y.q.get(i), y.p.get(i));
+        let cooperation = match s.cooperation {
+            Cooperation::MeanField => mean_field_sphere(&q, f),
             Cooperation::Pairwise(kernel) => self.pairwise_sphere(kernel, i, &y.q),
         };
+        let flocking = (s.psi != 0.0).then(|| flocking_sphere(i, unit, &y.p) * (s.psi * self.inv_n));
+        self.sphere_terms(s.law, (s.k0 != 0.0).then_some(s.k0), &q, &p, f, cooperation, flocking)
+    }
+
+    /// Every term of an agent's acceleration on the sphere, given the terms that sum over the
+    /// other agents, and its `|v|²` in the moving frame. `law` and `k0` are compile-time
+    /// constants in the vectorised loop ([`local_sphere`]), so that it has no branches.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn sphere_terms(
+        &self,
+        law: ControlLaw,
+        k0: Option<f64>,
+        q: &Vec3,
+        p: &Vec3,
+        f: &Frame,
+        cooperation: Vec3,
+        flocking: Option<Vec3>,
+    ) -> (Vec3, f64) {
+        let s = &self.spec;
+        let (q, p) = (*q, *p);
+        let qq = dot(&q, &q);
+        let mut a = q * (-dot(&p, &p) / qq);
+        a += cooperation;
         a += (f.qg * qq - q * dot(&q, &f.qg)) * s.c_q;
         a += (rotate_p(&f.qg, &q, &f.pg) - p) * s.c_p;
-        match s.law {
+        match law {
             ControlLaw::None | ControlLaw::MatchTarget => {}
             ControlLaw::Paper => a += u1(&f.w, &f.w_dot, &q, &p),
             ControlLaw::Exact => {
@@ -402,13 +537,13 @@ impl Model {
                 a += u1(&f.w, &f.w_dot, &q, &p) - (f.w - q * (wq / qq)) * wq;
             }
         }
-        if s.psi != 0.0 {
-            a += flocking_sphere(i, unit, &y.p) * (s.psi * self.inv_n);
+        if let Some(flocking) = flocking {
+            a += flocking;
         }
-        if s.k0 != 0.0 {
-            a -= (q - q / qq.sqrt()) * s.k0;
+        if let Some(k0) = k0 {
+            a -= (q - q / qq.sqrt()) * k0;
         }
-        let v = y.frame_transpose_mul(&(p - cross(&f.w, &q)));
+        let v = frame_transpose_mul(&f.frame, &(p - cross(&f.w, &q)));
         (a, dot(&v, &v))
     }
 
@@ -416,7 +551,7 @@ impl Model {
     #[inline(always)]
     fn flat_agent(&self, i: usize, y: &State, f: &Frame) -> (Vec3, f64) {
         let s = &self.spec;
-        let (q, p) = (y.q[i], y.p[i]);
+        let (q, p) = (y.q.get(i), y.p.get(i));
         let mut a = match s.cooperation {
             Cooperation::MeanField => (f.mean - q) * s.sigma,
             Cooperation::Pairwise(kernel) => self.pairwise_flat(kernel, i, &y.q),
@@ -434,8 +569,8 @@ impl Model {
     }
 
     /// `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, the j = i term being zero.
-    fn pairwise_sphere(&self, kernel: Kernel, i: usize, q: &[Vec3]) -> Vec3 {
-        let qi = q[i];
+    fn pairwise_sphere(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
+        let qi = q.get(i);
         let qq = dot(&qi, &qi);
         let mut weighted = Vec3::zeros();
         let mut projection = 0.0;
@@ -445,7 +580,7 @@ impl Model {
             }
             let w = self.kernel_weight(kernel, &(qi - qj));
             weighted += qj * w;
-            projection += w * dot(&qi, qj);
+            projection += w * dot(&qi, &qj);
         }
         (weighted * qq - qi * projection) * self.inv_n
     }
@@ -459,8 +594,8 @@ impl Model {
     }
 
     /// `(1/N) Σ_j σ_ij (q_j - q_i)`.
-    fn pairwise_flat(&self, kernel: Kernel, i: usize, q: &[Vec3]) -> Vec3 {
-        let qi = q[i];
+    fn pairwise_flat(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
+        let qi = q.get(i);
         let mut acc = Vec3::zeros();
         for (j, qj) in q.iter().enumerate() {
             if j != i {
@@ -472,6 +607,52 @@ impl Model {
     }
 }
 
+/// The mean-field cooperation `σ(|q|² q̄ - <q, q̄> q)` (`f.mean` holds `σ q̄`).
+#[inline(always)]
+fn mean_field_sphere(q: &Vec3, f: &Frame) -> Vec3 {
+    f.mean * dot(q, q) - q * dot(q, &f.mean)
+}
+
+/// `Sᵀ x` for the frame columns `s`.
+#[inline(always)]
+fn frame_transpose_mul(s: &[Vec3; 3], x: &Vec3) -> Vec3 {
+    Vec3::new(dot(&s[0], x), dot(&s[1], x), dot(&s[2], x))
+}
+
+/// The accelerations of a block of agents in the mean field on the sphere (`q`, `p`: the
+/// block's positions and velocities), for the law `ControlLaw::from_code(LAW)`, with the
+/// radial feedback if `K0`: a loop without branches, compiled for each [`VectorUnit`].
+#[inline(always)]
+fn local_sphere_block<const LAW: u8, const K0: bool>(
+    model: &Model,
+    f: &Frame,
+    q: Slices<'_>,
+    p: Slices<'_>,
+    out: &mut Block,
+) {
+    let n = q.len();
+    let p = p.range(0..n);
+    let (ax, ay, az, e) = (&mut out.ax[..n], &mut out.ay[..n], &mut out.az[..n], &mut out.e[..n]);
+    let law = ControlLaw::from_code(LAW);
+    let k0 = if K0 { Some(model.spec.k0) } else { None };
+    for j in 0..n {
+        let (qj, pj) = (q.get(j), p.get(j));
+        let (a, k) = model.sphere_terms(law, k0, &qj, &pj, f, mean_field_sphere(&qj, f), None);
+        ax[j] = a.x;
+        ay[j] = a.y;
+        az[j] = a.z;
+        e[j] = k;
+    }
+}
+
+multiversion!(fn local_sphere<const LAW: u8, const K0: bool>(
+    model: &Model,
+    f: &Frame,
+    q: Slices<'_>,
+    p: Slices<'_>,
+    out: &mut Block,
+) => local_sphere_block);
+
 /// The printed law U1: `2<w,q>(q × p) + w' × q`.
 #[inline(always)]
 fn u1(w: &Vec3, w_dot: &Vec3, q: &Vec3, p: &Vec3) -> Vec3 {
@@ -479,25 +660,29 @@ fn u1(w: &Vec3, w_dot: &Vec3, q: &Vec3, p: &Vec3) -> Vec3 {
 }
 
 /// `Σ_{j≠i} (R_{x_j→x_i}(p_j) - p_i)` on unit positions `x`.
-fn flocking_sphere(i: usize, x: &[Vec3], p: &[Vec3]) -> Vec3 {
-    let (xi, pi) = (x[i], p[i]);
+fn flocking_sphere(i: usize, x: &[Vec3], p: &Vectors) -> Vec3 {
+    let (xi, pi) = (x[i], p.get(i));
     let mut acc = Vec3::zeros();
-    for (j, (xj, pj)) in x.iter().zip(p).enumerate() {
+    for (j, (xj, pj)) in x.iter().zip(p.iter()).enumerate() {
         if j != i {
-            acc += rotate_rodrigues(xj, &xi, pj) - pi;
+            acc += rotate_rodrigues(xj, &xi, &pj) - pi;
         }
     }
     acc
 }
 
 /// The mean of the vectors: chunk sums in index order, combined in chunk order.
-fn chunked_mean(exec: &Exec, chunk: usize, v: &[Vec3], sums: &mut [Vec3]) -> Vec3 {
-    exec.map_chunks(chunk, v.len(), sums, |range| {
-        let mut sum = Vec3::zeros();
-        for x in &v[range] {
-            sum += x;
+fn chunked_mean(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec3 {
+    let v = v.slices();
+    exec.map_ranges(chunk, v.len(), sums, |range| {
+        let v = v.range(range);
+        let (mut x, mut y, mut z) = (0.0, 0.0, 0.0);
+        for j in 0..v.len() {
+            x += v.x[j];
+            y += v.y[j];
+            z += v.z[j];
         }
-        sum
+        Vec3::new(x, y, z)
     });
     let mut total = Vec3::zeros();
     for s in sums.iter() {

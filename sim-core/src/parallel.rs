@@ -6,6 +6,9 @@
 //! order, so a run gives the same bits on 1 thread or on many. With one chunk the sums are the
 //! plain sequential ones.
 
+use crate::simd::{VectorUnit, VectorUnitError};
+use crate::vectors::{SlicesMut, Vectors};
+use rayon::iter::IndexedParallelIterator;
 use std::ops::Range;
 
 /// Agents per chunk for O(N) work per step (the mean field, the state hash): large enough that
@@ -27,11 +30,12 @@ pub fn chunk_range(c: usize, n: usize, chunk: usize) -> Range<usize> {
     start.min(n)..(start + chunk).min(n)
 }
 
-/// Runs chunk work serially or on a private thread pool.
+/// Runs chunk work serially or on a private thread pool, on one [`VectorUnit`].
 #[derive(Debug)]
 pub struct Exec {
     pool: Option<rayon::ThreadPool>,
     threads: usize,
+    unit: VectorUnit,
 }
 
 /// A thread pool that cannot be created.
@@ -47,7 +51,7 @@ pub struct ExecError {
 impl Exec {
     /// Everything on the calling thread.
     pub fn serial() -> Self {
-        Exec { pool: None, threads: 1 }
+        Exec { pool: None, threads: 1, unit: VectorUnit::best() }
     }
 
     /// `threads` workers (1 means serial).
@@ -60,12 +64,23 @@ impl Exec {
             .thread_name(|i| format!("sim-core-{i}"))
             .build()
             .map_err(|e| ExecError { threads, reason: e.to_string() })?;
-        Ok(Exec { pool: Some(pool), threads })
+        Ok(Exec { pool: Some(pool), threads, unit: VectorUnit::best() })
+    }
+
+    /// The same workers on `unit` instead of the best unit of the CPU (which is the default).
+    pub fn with_unit(self, unit: VectorUnit) -> Result<Self, VectorUnitError> {
+        Ok(Exec { unit: unit.check()?, ..self })
     }
 
     /// The number of worker threads.
     pub fn threads(&self) -> usize {
         self.threads
+    }
+
+    /// The vector unit the agent loops run on (available on this CPU: [`Exec::with_unit`]
+    /// checked it).
+    pub fn unit(&self) -> VectorUnit {
+        self.unit
     }
 
     /// Runs `f` on the pool (when there is one and `n` spans several chunks), so that the chunk
@@ -82,93 +97,45 @@ impl Exec {
         self.pool.as_ref().filter(|_| n > chunk)
     }
 
-    /// Calls `f(c, &mut a[chunk c], &mut b[chunk c])` for every chunk of `chunk` elements and
-    /// stores its result in `out[c]` (`out.len()` = [`n_chunks`]`(a.len(), chunk)`).
-    pub fn zip_chunks<A, B, T, F>(&self, chunk: usize, a: &mut [A], b: &mut [B], out: &mut [T], f: F)
+    /// Calls `f(c, chunk c of parts)` for every chunk of `size` agents and stores its result in
+    /// `out[c]` (`out.len()` = [`n_chunks`]`(parts.len(), size)`).
+    pub fn map_chunks<P, T, F>(&self, size: usize, parts: P, out: &mut [T], f: F)
     where
-        A: Send,
-        B: Send,
+        P: Split,
         T: Send,
-        F: Fn(usize, &mut [A], &mut [B]) -> T + Sync + Send,
+        F: Fn(usize, P::Chunk) -> T + Sync + Send,
     {
-        debug_assert_eq!(a.len(), b.len());
-        debug_assert_eq!(out.len(), n_chunks(a.len(), chunk));
-        match self.pool_for(a.len(), chunk) {
+        debug_assert_eq!(out.len(), n_chunks(parts.len(), size));
+        match self.pool_for(parts.len(), size) {
             None => {
-                for (c, ((a, b), o)) in a.chunks_mut(chunk).zip(b.chunks_mut(chunk)).zip(out.iter_mut()).enumerate() {
-                    *o = f(c, a, b);
+                for (c, (part, o)) in parts.chunks(size).zip(out.iter_mut()).enumerate() {
+                    *o = f(c, part);
                 }
             }
             Some(pool) => pool.install(|| {
                 use rayon::prelude::*;
-                a.par_chunks_mut(chunk)
-                    .zip(b.par_chunks_mut(chunk))
-                    .zip(out.par_iter_mut())
-                    .enumerate()
-                    .for_each(|(c, ((a, b), o))| *o = f(c, a, b));
+                parts.par_chunks(size).zip(out.par_iter_mut()).enumerate().for_each(|(c, (part, o))| *o = f(c, part));
             }),
         }
     }
 
-    /// Calls `f(c, &mut a[chunk c])` for every chunk of `chunk` elements.
-    pub fn chunks_mut<A, F>(&self, chunk: usize, a: &mut [A], f: F)
+    /// Calls `f(c, chunk c of parts)` for every chunk of `size` agents.
+    pub fn for_chunks<P, F>(&self, size: usize, parts: P, f: F)
     where
-        A: Send,
-        F: Fn(usize, &mut [A]) + Sync + Send,
+        P: Split,
+        F: Fn(usize, P::Chunk) + Sync + Send,
     {
-        match self.pool_for(a.len(), chunk) {
-            None => a.chunks_mut(chunk).enumerate().for_each(|(c, a)| f(c, a)),
+        match self.pool_for(parts.len(), size) {
+            None => parts.chunks(size).enumerate().for_each(|(c, part)| f(c, part)),
             Some(pool) => pool.install(|| {
                 use rayon::prelude::*;
-                a.par_chunks_mut(chunk).enumerate().for_each(|(c, a)| f(c, a));
-            }),
-        }
-    }
-
-    /// Like [`Exec::zip_chunks`] over four slices of one length.
-    #[allow(clippy::too_many_arguments)]
-    pub fn zip4_chunks<A, B, C, D, T, F>(
-        &self,
-        chunk: usize,
-        a: &mut [A],
-        b: &mut [B],
-        c: &mut [C],
-        d: &mut [D],
-        out: &mut [T],
-        f: F,
-    ) where
-        A: Send,
-        B: Send,
-        C: Send,
-        D: Send,
-        T: Send,
-        F: Fn(usize, &mut [A], &mut [B], &mut [C], &mut [D]) -> T + Sync + Send,
-    {
-        debug_assert!(a.len() == b.len() && b.len() == c.len() && c.len() == d.len());
-        debug_assert_eq!(out.len(), n_chunks(a.len(), chunk));
-        match self.pool_for(a.len(), chunk) {
-            None => {
-                let chunks =
-                    a.chunks_mut(chunk).zip(b.chunks_mut(chunk)).zip(c.chunks_mut(chunk)).zip(d.chunks_mut(chunk));
-                for (k, ((((a, b), c), d), o)) in chunks.zip(out.iter_mut()).enumerate() {
-                    *o = f(k, a, b, c, d);
-                }
-            }
-            Some(pool) => pool.install(|| {
-                use rayon::prelude::*;
-                a.par_chunks_mut(chunk)
-                    .zip(b.par_chunks_mut(chunk))
-                    .zip(c.par_chunks_mut(chunk))
-                    .zip(d.par_chunks_mut(chunk))
-                    .zip(out.par_iter_mut())
-                    .enumerate()
-                    .for_each(|(k, ((((a, b), c), d), o))| *o = f(k, a, b, c, d));
+                parts.par_chunks(size).enumerate().for_each(|(c, part)| f(c, part));
             }),
         }
     }
 
     /// Stores `f(chunk range c)` in `out[c]` for every chunk of `n` agents.
-    pub fn map_chunks<T, F>(&self, chunk: usize, n: usize, out: &mut [T], f: F)
+    pub fn map_ranges<T, F>(&self, chunk: usize, n: usize, out: &mut [T], f: F)
     where
         T: Send,
         F: Fn(Range<usize>) -> T + Sync + Send,
@@ -206,5 +173,70 @@ impl Exec {
                     .reduce(|| identity, &combine)
             }),
         }
+    }
+}
+
+/// Per-agent data that splits into the same consecutive chunks serially and on the pool: a
+/// mutable slice, the component arrays of [`Vectors`] (cut alike), or a pair of such.
+pub trait Split: Send + Sized {
+    /// One chunk of it.
+    type Chunk: Send;
+    /// The number of agents.
+    fn len(&self) -> usize;
+    /// Whether there are no agents.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The chunks of `size` agents, in order.
+    fn chunks(self, size: usize) -> impl Iterator<Item = Self::Chunk>;
+    /// The same chunks for the pool.
+    fn par_chunks(self, size: usize) -> impl IndexedParallelIterator<Item = Self::Chunk>;
+}
+
+impl<'a, T: Send> Split for &'a mut [T] {
+    type Chunk = &'a mut [T];
+    fn len(&self) -> usize {
+        <[T]>::len(self)
+    }
+    fn chunks(self, size: usize) -> impl Iterator<Item = Self::Chunk> {
+        self.chunks_mut(size)
+    }
+    fn par_chunks(self, size: usize) -> impl IndexedParallelIterator<Item = Self::Chunk> {
+        rayon::slice::ParallelSliceMut::par_chunks_mut(self, size)
+    }
+}
+
+impl<'a> Split for &'a mut Vectors {
+    type Chunk = SlicesMut<'a>;
+    fn len(&self) -> usize {
+        Vectors::len(self)
+    }
+    fn chunks(self, size: usize) -> impl Iterator<Item = Self::Chunk> {
+        let SlicesMut { x, y, z } = self.slices_mut();
+        x.chunks_mut(size).zip(y.chunks_mut(size)).zip(z.chunks_mut(size)).map(|((x, y), z)| SlicesMut { x, y, z })
+    }
+    fn par_chunks(self, size: usize) -> impl IndexedParallelIterator<Item = Self::Chunk> {
+        use rayon::prelude::*;
+        let SlicesMut { x, y, z } = self.slices_mut();
+        x.par_chunks_mut(size).zip(y.par_chunks_mut(size)).zip(z.par_chunks_mut(size)).map(|((x, y), z)| SlicesMut {
+            x,
+            y,
+            z,
+        })
+    }
+}
+
+impl<A: Split, B: Split> Split for (A, B) {
+    type Chunk = (A::Chunk, B::Chunk);
+    fn len(&self) -> usize {
+        debug_assert_eq!(self.0.len(), self.1.len());
+        self.0.len()
+    }
+    fn chunks(self, size: usize) -> impl Iterator<Item = Self::Chunk> {
+        self.0.chunks(size).zip(self.1.chunks(size))
+    }
+    fn par_chunks(self, size: usize) -> impl IndexedParallelIterator<Item = Self::Chunk> {
+        use rayon::prelude::*;
+        self.0.par_chunks(size).zip(self.1.par_chunks(size))
     }
 }

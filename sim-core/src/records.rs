@@ -88,8 +88,8 @@ pub fn write_state_rows(out: &mut String, step: u64, t: f64, state: &State) {
             writeln!(out, "{step},{},{body},{},{},{},{},{},{}", e(t), e(q.x), e(q.y), e(q.z), e(p.x), e(p.y), e(p.z));
     };
     row(&"target", &state.target.q, &state.target.p);
-    for (i, (q, p)) in state.q.iter().zip(&state.p).enumerate() {
-        row(&i, q, p);
+    for (i, (q, p)) in state.q.iter().zip(state.p.iter()).enumerate() {
+        row(&i, &q, &p);
     }
 }
 

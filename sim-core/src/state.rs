@@ -1,7 +1,8 @@
-//! The state of a run: the target and the agents (SoA), plus the moving frame of Section 5.1 that
+//! The state of a run: the target and the agents (by component, see [`Vectors`]), plus the moving frame of Section 5.1 that
 //! is integrated alongside as a diagnostic. Scratch memory lives elsewhere ([`crate::Rk4`]).
 
 use crate::geometry::{dot, project_pair, Vec3};
+use crate::vectors::Vectors;
 use thiserror::Error;
 
 /// Position and velocity of one body.
@@ -19,9 +20,9 @@ pub struct State {
     /// The target (γ-agent).
     pub target: Body,
     /// Agent positions q_i.
-    pub q: Vec<Vec3>,
+    pub q: Vectors,
     /// Agent velocities p_i.
-    pub p: Vec<Vec3>,
+    pub p: Vectors,
     /// The columns of the moving frame S (`S' = W S`, `S(0) = I`); a diagnostic only.
     pub frame: [Vec3; 3],
     /// `∫ 2 c_p E_k dt`, the energy dissipated by velocity alignment; a diagnostic only.
@@ -78,17 +79,20 @@ impl State {
         if q.len() != p.len() {
             return Err(StateError::LengthMismatch { positions: q.len(), velocities: p.len() });
         }
-        let mut state =
-            State { target, q, p, frame: [Vec3::x(), Vec3::y(), Vec3::z()], dissipated: 0.0, anchor: Vec3::zeros() };
+        let mut state = State {
+            target,
+            q: Vectors::from(&q[..]),
+            p: Vectors::from(&p[..]),
+            frame: [Vec3::x(), Vec3::y(), Vec3::z()],
+            dissipated: 0.0,
+            anchor: Vec3::zeros(),
+        };
         // Projection divides by |q|, so it needs a direction; the sphere model needs one anyway
         // and checks it in `World::new`.
         let projected = mode == InitialMode::Projected;
         state.for_each_body(|name, body_q, body_p| check_body(name, body_q, body_p, projected))?;
         if projected {
-            project_pair(&mut state.target.q, &mut state.target.p);
-            for (q, p) in state.q.iter_mut().zip(state.p.iter_mut()) {
-                project_pair(q, p);
-            }
+            state.project();
         }
         state.anchor = state.target.q;
         Ok(state)
@@ -98,8 +102,8 @@ impl State {
     pub fn zeros_like(n: usize) -> Self {
         State {
             target: Body::default(),
-            q: vec![Vec3::zeros(); n],
-            p: vec![Vec3::zeros(); n],
+            q: Vectors::zeros(n),
+            p: Vectors::zeros(n),
             frame: [Vec3::zeros(); 3],
             dissipated: 0.0,
             anchor: Vec3::zeros(),
@@ -120,15 +124,18 @@ impl State {
     /// Projects the target and every agent back onto the sphere (the integrator's option).
     pub fn project(&mut self) {
         project_pair(&mut self.target.q, &mut self.target.p);
-        for (q, p) in self.q.iter_mut().zip(self.p.iter_mut()) {
-            project_pair(q, p);
+        for i in 0..self.n() {
+            let (mut q, mut p) = (self.q.get(i), self.p.get(i));
+            project_pair(&mut q, &mut p);
+            self.q.set(i, q);
+            self.p.set(i, p);
         }
     }
 
     /// Whether every component of the motion is finite.
     pub fn is_finite(&self) -> bool {
         let ok = |v: &Vec3| v.iter().all(|x| x.is_finite());
-        ok(&self.target.q) && ok(&self.target.p) && self.q.iter().all(ok) && self.p.iter().all(ok)
+        ok(&self.target.q) && ok(&self.target.p) && self.q.iter().all(|q| ok(&q)) && self.p.iter().all(|p| ok(&p))
     }
 
     /// The first body whose position is the zero vector, if any.
@@ -139,8 +146,8 @@ impl State {
     /// Visits the target, then every agent in index order, stopping at the first error.
     fn for_each_body<E>(&self, mut f: impl FnMut(&dyn Fn() -> String, &Vec3, &Vec3) -> Result<(), E>) -> Result<(), E> {
         f(&|| "target".to_string(), &self.target.q, &self.target.p)?;
-        for (i, (q, p)) in self.q.iter().zip(&self.p).enumerate() {
-            f(&|| format!("agent {i}"), q, p)?;
+        for (i, (q, p)) in self.q.iter().zip(self.p.iter()).enumerate() {
+            f(&|| format!("agent {i}"), &q, &p)?;
         }
         Ok(())
     }

@@ -4,6 +4,7 @@ use crate::geometry::Vec3;
 use crate::integrator::{Input, Rk4};
 use crate::model::{Geometry, Model, TargetLaw};
 use crate::parallel::Exec;
+use crate::simd::{VectorUnit, VectorUnitError};
 use crate::state::{State, StateError};
 use thiserror::Error;
 
@@ -17,6 +18,9 @@ pub struct StepConfig {
     pub projection: bool,
     /// Worker threads for the agents (1: serial). The bits do not depend on it.
     pub threads: usize,
+    /// The vector unit of the agent loops; `None`: the best one of the CPU. The bits do not
+    /// depend on it either.
+    pub vector_unit: Option<VectorUnit>,
 }
 
 /// A run that cannot be set up.
@@ -45,6 +49,9 @@ pub enum WorldError {
     /// The worker threads cannot start.
     #[error(transparent)]
     Threads(#[from] crate::parallel::ExecError),
+    /// The vector unit asked for is not on this CPU.
+    #[error(transparent)]
+    VectorUnit(#[from] VectorUnitError),
 }
 
 /// The simulation: `t = step · dt`, never accumulated.
@@ -79,7 +86,10 @@ impl World {
             return Err(WorldError::ProjectionOnFlat);
         }
         let rk4 = Rk4::new(&model);
-        let exec = Exec::with_threads(config.threads)?;
+        let mut exec = Exec::with_threads(config.threads)?;
+        if let Some(unit) = config.vector_unit {
+            exec = exec.with_unit(unit)?;
+        }
         Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec })
     }
 
@@ -144,6 +154,11 @@ impl World {
         &self.state
     }
 
+    /// The vector unit the agent loops run on.
+    pub fn vector_unit(&self) -> VectorUnit {
+        self.exec.unit()
+    }
+
     /// The model.
     pub fn model(&self) -> &Model {
         &self.model
@@ -165,10 +180,10 @@ impl World {
     pub fn export_agents<T: Send>(&self, out: &mut [T], f: impl Fn(usize, &Vec3, &Vec3) -> T + Sync + Send) {
         assert_eq!(out.len(), self.state.n(), "one output slot per agent");
         let st = &self.state;
-        self.exec.chunks_mut(crate::parallel::CHUNK, out, |c, slots| {
+        self.exec.for_chunks(crate::parallel::CHUNK, out, |c, slots| {
             let base = c * crate::parallel::CHUNK;
             for (j, slot) in slots.iter_mut().enumerate() {
-                *slot = f(base + j, &st.q[base + j], &st.p[base + j]);
+                *slot = f(base + j, &st.q.get(base + j), &st.p.get(base + j));
             }
         });
     }

@@ -171,9 +171,9 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
     let y = &sc.initial;
     let w = cross(&y.target.q, &y.target.p);
     for i in 0..y.n() {
-        let q = y.q[i];
-        let u_paper = paper[i] - none[i];
-        let u_exact = exact[i] - none[i];
+        let q = y.q.get(i);
+        let u_paper = paper.get(i) - none.get(i);
+        let u_exact = exact.get(i) - none.get(i);
         assert!(dot(&u_paper, &q).abs() < 1e-12, "paper law not tangent at agent {i}");
         assert!(dot(&u_exact, &q).abs() < 1e-12, "exact law not tangent at agent {i}");
         let wq = dot(&w, &q);
@@ -277,7 +277,7 @@ fn raw_initial_data_are_taken_verbatim_and_projected_data_are_admissible() {
     assert_eq!(raw.initial.target.q, Vec3::new(-0.6451, 0.6605, -0.3840));
     let projected = scenario("paper-complete-exact", &[]);
     for (q, p) in projected.initial.q.iter().zip(&projected.initial.p) {
-        assert!((q.norm() - 1.0).abs() < 1e-15 && dot(q, p).abs() < 1e-15);
+        assert!((q.norm() - 1.0).abs() < 1e-15 && dot(&q, &p).abs() < 1e-15);
     }
 }
 
@@ -290,7 +290,7 @@ fn random_initial_data_are_admissible_and_seeded() {
     assert_ne!(a.initial.q, c.initial.q);
     assert_eq!(a.initial.n(), 500);
     for (q, p) in a.initial.q.iter().zip(&a.initial.p) {
-        assert!((q.norm() - 1.0).abs() < 1e-14 && dot(q, p).abs() < 1e-14);
+        assert!((q.norm() - 1.0).abs() < 1e-14 && dot(&q, &p).abs() < 1e-14);
     }
 }
 
@@ -334,7 +334,7 @@ fn bad_initial_data_are_refused() {
     let e = World::new(
         sc.model.clone(),
         sc.initial.clone(),
-        sim_core::StepConfig { dt: -1.0, projection: false, threads: 1 },
+        sim_core::StepConfig { dt: -1.0, projection: false, threads: 1, vector_unit: None },
     );
     assert!(e.unwrap_err().to_string().contains("dt"));
 }

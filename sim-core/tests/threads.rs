@@ -1,12 +1,19 @@
-//! Parallel code gives the same bits as serial code, on every path.
+//! Parallel code gives the same bits as serial code, and every vector unit the same bits as the
+//! baseline, on every path.
 
-use sim_core::{scenario, Scenario};
+use sim_core::{scenario, Scenario, VectorUnit};
 
 fn run(overrides: &[&str], threads: usize, steps: u64) -> (u64, sim_core::State) {
+    run_on(overrides, threads, None, steps)
+}
+
+fn run_on(overrides: &[&str], threads: usize, unit: Option<VectorUnit>, steps: u64) -> (u64, sim_core::State) {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
     sc.step.threads = threads;
+    sc.step.vector_unit = unit;
     let mut world = sc.world().unwrap();
+    assert_eq!(world.vector_unit(), unit.unwrap_or_else(VectorUnit::best));
     world.step_n(steps);
     (world.state_hash(), world.state().clone())
 }
@@ -30,16 +37,41 @@ fn thread_count_does_not_change_a_bit() {
 }
 
 #[test]
+fn vector_units_do_not_change_a_bit() {
+    let units: Vec<VectorUnit> = VectorUnit::available().collect();
+    eprintln!("vector units on this CPU: {units:?}");
+    // Every specialised loop (law × radial feedback), a block boundary (N = 300 > 256) and a
+    // remainder that fills no full vector (N = 7).
+    for overrides in [
+        vec!["random.n=300"],
+        vec!["random.n=300", "law=paper", "k0=10.0"],
+        vec!["random.n=300", "law=none"],
+        vec!["random.n=300", "law=none", "k0=3.0"],
+        vec!["random.n=300", "law=paper"],
+        vec!["random.n=7", "k0=1.0"],
+    ] {
+        let baseline = run_on(&overrides, 1, Some(VectorUnit::Baseline), 20);
+        for &unit in &units {
+            let other = run_on(&overrides, 1, Some(unit), 20);
+            assert_eq!(other.0, baseline.0, "{overrides:?}: hash on {unit}");
+            assert_eq!(other.1, baseline.1, "{overrides:?}: state on {unit}");
+        }
+    }
+}
+
+#[test]
 fn the_state_hash_sees_a_single_bit() {
     let (h, mut state) = run(&["random.n=3000"], 2, 1);
     let exec = sim_core::parallel::Exec::with_threads(2).unwrap();
     assert_eq!(sim_core::diagnostics::state_hash(&state, &exec), h);
     assert_eq!(sim_core::diagnostics::state_hash(&state, &sim_core::parallel::Exec::serial()), h);
     for i in [0, 1023, 1024, 2999] {
-        let saved = state.p[i];
-        state.p[i].y = f64::from_bits(state.p[i].y.to_bits() ^ 1);
+        let saved = state.p.get(i);
+        let mut flipped = saved;
+        flipped.y = f64::from_bits(saved.y.to_bits() ^ 1);
+        state.p.set(i, flipped);
         assert_ne!(sim_core::diagnostics::state_hash(&state, &exec), h, "a flipped bit of agent {i}");
-        state.p[i] = saved;
+        state.p.set(i, saved);
     }
     // Swapping two agents is a different state too.
     state.q.swap(5, 2000);

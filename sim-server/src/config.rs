@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use sim_core::scenario::{self, ExternalInit};
-use sim_core::{records, Scenario};
+use sim_core::{records, Scenario, VectorUnit};
 use std::path::{Path, PathBuf};
 
 /// Where the scenario comes from and what overrides it.
@@ -29,6 +29,10 @@ pub struct ScenarioArgs {
     /// Worker threads for the agents (the results are bit-identical for any count).
     #[arg(long, default_value_t = 1, value_name = "N")]
     pub threads: usize,
+    /// The vector instructions of the agent loops: auto (the widest the CPU has), baseline,
+    /// avx2 or avx512 (the results are bit-identical for any choice).
+    #[arg(long, default_value = "auto", value_name = "UNIT")]
+    pub vector_unit: String,
 }
 
 impl ScenarioArgs {
@@ -53,6 +57,9 @@ impl ScenarioArgs {
         let mut sc =
             Scenario::parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))?;
         sc.step.threads = self.threads;
+        sc.step.vector_unit = VectorUnit::parse_choice(&self.vector_unit)
+            .and_then(|u| u.map(VectorUnit::check).transpose())
+            .context("--vector-unit")?;
         Ok(sc)
     }
 }

@@ -96,11 +96,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
 
     let mut last = record(&world, &mut samples)?;
     let clock = std::time::Instant::now();
+    // The integration alone, for the throughput figure (outputs are timed in the wall time).
+    let mut stepping = std::time::Duration::ZERO;
     while world.step_index() < sc.until_step {
         // Step to the next multiple of `every` (absolute, so resumed runs share the grid).
         let next = ((world.step_index() / sc.every_steps) + 1) * sc.every_steps;
         let target = next.min(sc.until_step);
+        let steps = std::time::Instant::now();
         world.step_n(target - world.step_index());
+        stepping += steps.elapsed();
         last = record(&world, &mut samples)?;
         progress.update(world.step_index() - start);
     }
@@ -119,10 +123,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     print!("{}", summary(&sc, &world, &initial, &last, &prediction, fit, sup_d));
     let agent_steps = (world.step_index() - start) as f64 * world.model().n() as f64;
     println!(
-        "wall time       {wall:.3} s for {} steps: {:.4e} agent-steps/s on {} thread(s), outputs included",
+        "wall time       {wall:.3} s for {} steps; integration {:.3} s: {:.4e} agent-steps/s on {} thread(s), {}",
         world.step_index() - start,
-        agent_steps / wall,
-        sc.step.threads
+        stepping.as_secs_f64(),
+        agent_steps / stepping.as_secs_f64(),
+        sc.step.threads,
+        world.vector_unit(),
     );
     Ok(())
 }

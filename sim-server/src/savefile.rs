@@ -35,9 +35,9 @@ pub fn save(world: &World, path: &Path) -> Result<()> {
     put(&world.held_input());
     put(&s.target.q);
     put(&s.target.p);
-    for (q, p) in s.q.iter().zip(&s.p) {
-        put(q);
-        put(p);
+    for (q, p) in s.q.iter().zip(s.p.iter()) {
+        put(&q);
+        put(&p);
     }
     for c in &s.frame {
         put(c);

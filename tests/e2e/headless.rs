@@ -153,6 +153,16 @@ fn bad_set_values_fail_with_a_message_naming_the_key() {
     }
 }
 
+#[test]
+fn the_vector_unit_is_reported_and_a_bad_one_is_named() {
+    let out = sim_server(&["run", "--scenario", "paper-complete-exact", "--until", "1", "--vector-unit", "baseline"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("on 1 thread(s), baseline"), "{}", stdout(&out));
+    let out = sim_server(&["run", "--scenario", "paper-complete-exact", "--vector-unit", "sse9"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("--vector-unit: unknown vector unit `sse9`"), "{}", stderr(&out));
+}
+
 fn sim_core_scenario_text() -> String {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper-complete-exact.toml");
     std::fs::read_to_string(path).unwrap()

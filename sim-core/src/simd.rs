@@ -1,0 +1,147 @@
+//! The vector instructions the agent loops run on, chosen once per run.
+//!
+//! The agents' right-hand side is compiled several times, for the baseline x86-64 instruction
+//! set (SSE2: 2 agents per instruction) and with AVX2 (4) and AVX-512 (8) enabled, and the
+//! best one the CPU has is used. The choice never changes the bits: the loops use only IEEE-754
+//! additions, multiplications, divisions and square roots, which round the same way in every
+//! width, and never fused multiply-adds (FMA is not enabled, and Rust does not contract `a*b+c`).
+//! `sim-core/tests/threads.rs` checks this on every unit the machine has.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// An instruction set the agent loops are compiled for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum VectorUnit {
+    /// The target's baseline (SSE2 on x86-64): runs everywhere.
+    Baseline,
+    /// x86-64 AVX2 (256-bit vectors).
+    Avx2,
+    /// x86-64 AVX-512F (512-bit vectors).
+    Avx512,
+}
+
+/// A vector unit that does not exist or that this CPU lacks.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum VectorUnitError {
+    /// Not a known name.
+    #[error("unknown vector unit `{0}` (use auto, baseline, avx2 or avx512)")]
+    Unknown(String),
+    /// The CPU lacks it.
+    #[error("this CPU has no {0} (available: {1})")]
+    Unavailable(VectorUnit, String),
+}
+
+impl VectorUnit {
+    /// Every unit, narrowest first.
+    pub const ALL: [VectorUnit; 3] = [VectorUnit::Baseline, VectorUnit::Avx2, VectorUnit::Avx512];
+
+    /// The widest unit this CPU has.
+    pub fn best() -> Self {
+        Self::ALL.into_iter().rev().find(|u| u.is_available()).unwrap_or(VectorUnit::Baseline)
+    }
+
+    /// Whether this CPU can run it.
+    pub fn is_available(self) -> bool {
+        match self {
+            VectorUnit::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            VectorUnit::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            VectorUnit::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The units this CPU has, narrowest first.
+    pub fn available() -> impl Iterator<Item = VectorUnit> {
+        Self::ALL.into_iter().filter(|u| u.is_available())
+    }
+
+    /// `self` if the CPU has it.
+    pub fn check(self) -> Result<Self, VectorUnitError> {
+        if self.is_available() {
+            Ok(self)
+        } else {
+            let names: Vec<&str> = Self::available().map(|u| u.name()).collect();
+            Err(VectorUnitError::Unavailable(self, names.join(", ")))
+        }
+    }
+
+    /// The name used on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            VectorUnit::Baseline => "baseline",
+            VectorUnit::Avx2 => "avx2",
+            VectorUnit::Avx512 => "avx512",
+        }
+    }
+
+    /// `auto` (None: the best unit) or a unit's name.
+    pub fn parse_choice(s: &str) -> Result<Option<Self>, VectorUnitError> {
+        if s == "auto" {
+            Ok(None)
+        } else {
+            s.parse().map(Some)
+        }
+    }
+}
+
+impl fmt::Display for VectorUnit {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for VectorUnit {
+    type Err = VectorUnitError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL.into_iter().find(|u| u.name() == s).ok_or_else(|| VectorUnitError::Unknown(s.to_string()))
+    }
+}
+
+/// Defines `$name(unit, args…)`, which runs the `#[inline(always)]` function `$body(args…)`
+/// compiled for `unit` (one copy per unit, with the unit's target features enabled).
+macro_rules! multiversion {
+    ($vis:vis fn $name:ident<$(const $c:ident: $ct:ty),*>($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+        $vis fn $name<$(const $c: $ct),*>(unit: $crate::simd::VectorUnit, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            fn avx2<$(const $c: $ct),*>($($arg: $ty),*) {
+                $body::<$($c),*>($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f")]
+            fn avx512<$(const $c: $ct),*>($($arg: $ty),*) {
+                $body::<$($c),*>($($arg),*)
+            }
+            match unit {
+                // SAFETY: a unit other than the baseline is only ever chosen after
+                // `VectorUnit::check` found it on this CPU (see `Exec`).
+                #[cfg(target_arch = "x86_64")]
+                $crate::simd::VectorUnit::Avx2 => unsafe { avx2::<$($c),*>($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                $crate::simd::VectorUnit::Avx512 => unsafe { avx512::<$($c),*>($($arg),*) },
+                _ => $body::<$($c),*>($($arg),*),
+            }
+        }
+    };
+}
+pub(crate) use multiversion;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_the_baseline_is_always_there() {
+        for u in VectorUnit::ALL {
+            assert_eq!(u.name().parse::<VectorUnit>(), Ok(u));
+        }
+        assert_eq!(VectorUnit::parse_choice("auto"), Ok(None));
+        assert!(matches!(VectorUnit::parse_choice("sse9"), Err(VectorUnitError::Unknown(_))));
+        assert!(VectorUnit::Baseline.is_available());
+        assert!(VectorUnit::best().is_available());
+    }
+}
