@@ -10,6 +10,7 @@
 use crate::geometry::Vec3;
 use crate::model::{Model, Scratch, Small};
 use crate::parallel::Exec;
+use crate::simd::multiversion;
 use crate::state::State;
 use crate::vectors::{SlicesMut, Vectors};
 
@@ -107,21 +108,21 @@ fn pass(
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    let chunk = model.chunk();
+    let (chunk, vector_unit) = (model.chunk(), exec.unit());
     let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
     exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
         let base = c * chunk;
-        model.for_blocks(&stage, input, base..base + nq.len(), unit, exec.unit(), |start, block, len| {
+        model.for_blocks(&stage, input, base..base + nq.len(), unit, vector_unit, |start, block, len| {
             let (i, j) = (base + start, start..start + len);
             let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
             let yp = yp.range(i..i + len);
             let (nq, np, aq, ap) = (part(&mut nq, &j), part(&mut np, &j), part(&mut aq, &j), part(&mut ap, &j));
             let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
             for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
-                stage_update(n, a, y, d, h, first);
+                stage_update(vector_unit, n, a, y, d, h, first);
             }
             for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
-                stage_update(n, a, y, d, h, first);
+                stage_update(vector_unit, n, a, y, d, h, first);
             }
         })
     });
@@ -144,20 +145,20 @@ fn finish(
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    let chunk = model.chunk();
+    let (chunk, vector_unit) = (model.chunk(), exec.unit());
     let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
     exec.map_chunks(chunk, parts, kinetic, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
         let base = c * chunk;
-        model.for_blocks(&stage, input, base..base + yq.len(), unit, exec.unit(), |start, block, len| {
+        model.for_blocks(&stage, input, base..base + yq.len(), unit, vector_unit, |start, block, len| {
             let (i, j) = (base + start, start..start + len);
             let dq = input.p.slices().range(i..i + len);
             let (yq, yp, aq, ap) = (part(&mut yq, &j), part(&mut yp, &j), part(&mut aq, &j), part(&mut ap, &j));
             let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
             for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
-                final_update(y, a, d, h6);
+                final_update(vector_unit, y, a, d, h6);
             }
             for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
-                final_update(y, a, d, h6);
+                final_update(vector_unit, y, a, d, h6);
             }
         })
     });
@@ -179,7 +180,7 @@ fn zip4<A, B, C, D>(a: [A; 3], b: [B; 3], c: [C; 3], d: [D; 3]) -> impl Iterator
 /// One component of a stage 1–3 update: `next = y + d·h`, and `acc = d` (stage 1) or
 /// `acc += d·2`.
 #[inline(always)]
-fn stage_update(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64, first: bool) {
+fn stage_update_body(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64, first: bool) {
     let n = next.len();
     let (acc, y, d) = (&mut acc[..n], &y[..n], &d[..n]);
     for j in 0..n {
@@ -196,10 +197,14 @@ fn stage_update(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64,
 
 /// One component of the final update: `y += (acc + d)·h6`.
 #[inline(always)]
-fn final_update(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) {
+fn final_update_body(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) {
     let n = y.len();
     let (acc, d) = (&acc[..n], &d[..n]);
     for j in 0..n {
         y[j] += (acc[j] + d[j]) * h6;
     }
 }
+
+multiversion!(fn stage_update<>(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64, first: bool)
+    => stage_update_body);
+multiversion!(fn final_update<>(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) => final_update_body);

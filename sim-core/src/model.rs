@@ -218,8 +218,11 @@ pub(crate) struct Stage {
     local_sphere: bool,
 }
 
-/// Agents per [`Block`].
+/// Agents per [`Block`] (a multiple of [`KINETIC_LANES`]).
 pub(crate) const BLOCK: usize = 256;
+
+/// Independent partial sums of the kinetic term (see [`Model::for_blocks`]).
+const KINETIC_LANES: usize = 8;
 
 /// The accelerations and kinetic terms of up to [`BLOCK`] consecutive agents: the stage's
 /// derivative, short-lived and small enough to stay in L1.
@@ -417,7 +420,9 @@ impl Model {
 
     /// Computes the accelerations of the agents `range` of `y`, [`BLOCK`] at a time, hands each
     /// block to `visit(offset in range, block, length)`, and returns the kinetic sum over the
-    /// range in index order.
+    /// range: agent `j` of the range adds to lane `j mod 8`, and the lanes are combined pairwise.
+    /// A fixed order (so the bits depend neither on the threads nor on the vector unit) that
+    /// vectorises, where a single running sum would be a chain of dependent additions.
     #[inline(always)]
     pub(crate) fn for_blocks(
         &self,
@@ -429,7 +434,7 @@ impl Model {
         mut visit: impl FnMut(usize, &Block, usize),
     ) -> f64 {
         let mut block = Block::new();
-        let mut sum = 0.0;
+        let mut lanes = [0.0; KINETIC_LANES];
         for start in range.clone().step_by(BLOCK) {
             let end = (start + BLOCK).min(range.end);
             let len = end - start;
@@ -461,11 +466,18 @@ impl Model {
                 }
             }
             visit(start - range.start, &block, len);
-            for e in &block.e[..len] {
-                sum += e;
+            let mut e = block.e[..len].chunks_exact(KINETIC_LANES);
+            for c in &mut e {
+                for k in 0..KINETIC_LANES {
+                    lanes[k] += c[k];
+                }
+            }
+            for (lane, x) in lanes.iter_mut().zip(e.remainder()) {
+                *lane += x;
             }
         }
-        sum
+        let [a, b, c, d, e, f, g, h] = lanes;
+        ((a + b) + (c + d)) + ((e + f) + (g + h))
     }
 
     /// The acceleration of agent `i` and its contribution to `2N E_k`.
