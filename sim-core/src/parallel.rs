@@ -16,7 +16,8 @@ use std::ops::Range;
 pub const CHUNK: usize = 1024;
 
 /// Agents per chunk for O(N²) work (pairwise kernels, flocking): each agent sums over all the
-/// others, so small chunks already carry enough work and spread well over the threads.
+/// others, so small chunks already carry enough work and spread well over the threads (at most
+/// this many; fewer agents get smaller chunks, see [`crate::Model::chunk`]).
 pub const PAIRWISE_CHUNK: usize = 32;
 
 /// The number of chunks of `n` agents.
