@@ -218,8 +218,9 @@ pub(crate) struct Stage {
     local_sphere: bool,
 }
 
-/// Agents per [`Block`] (a multiple of [`KINETIC_LANES`]).
-pub(crate) const BLOCK: usize = 256;
+/// Agents per [`Block`] (a multiple of [`KINETIC_LANES`]): long enough for the vector loop,
+/// short enough that zeroing a block (once per chunk) costs little when N is small.
+pub(crate) const BLOCK: usize = 64;
 
 /// Independent partial sums of the kinetic term (see [`Model::for_blocks`]).
 const KINETIC_LANES: usize = 8;

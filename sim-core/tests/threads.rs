@@ -40,7 +40,7 @@ fn thread_count_does_not_change_a_bit() {
 fn vector_units_do_not_change_a_bit() {
     let units: Vec<VectorUnit> = VectorUnit::available().collect();
     eprintln!("vector units on this CPU: {units:?}");
-    // Every specialised loop (law × radial feedback), a block boundary (N = 300 > 256) and a
+    // Every specialised loop (law × radial feedback), block boundaries (N = 300: blocks of 64) and a
     // remainder that fills no full vector (N = 7).
     for overrides in [
         vec!["random.n=300"],
