@@ -3,6 +3,7 @@
 
 use crate::geometry::{cross, dot, Vec3};
 use crate::model::{Geometry, ModelSpec};
+use crate::simd::multiversion;
 use crate::state::State;
 use nalgebra::{Matrix3, Matrix6};
 
@@ -108,48 +109,71 @@ pub fn energy(spec: &ModelSpec, state: &State) -> f64 {
 }
 
 /// A 64-bit fingerprint of the motion's exact bits (target, then agents' q and p), the same for
-/// any number of threads.
+/// any number of threads and any vector unit.
 ///
-/// Each chunk of agents ([`crate::parallel::CHUNK`]) is hashed with four interleaved FNV-1a-style
-/// lanes over its f64 words (`h = (h ^ word) · P`, a bijection in h for every word, so any
-/// changed word changes the result) folded by a final mix; the target and the chunk hashes are
-/// then combined as a polynomial `H = Σ h_c B^(k-c)` mod 2^64, which is exactly associative, so
-/// threads may combine neighbouring chunks in any grouping.
+/// Each chunk of agents ([`crate::parallel::CHUNK`]) is hashed by [`HASH_LANES`] interleaved
+/// FNV-1a-style lanes (`h = (h ^ word) · P`, a bijection in h for every word, so any changed
+/// word changes the result) that take the chunk's q.x array, then q.y, …, p.z, agent `j` of the
+/// chunk going to lane `j mod 64`; the lanes are folded the same way in lane order and mixed.
+/// The lanes are independent chains, so the loop runs on vector multiplies (AVX-512DQ) where
+/// one chain would wait on each multiply. The target and the chunk hashes are then combined as a
+/// polynomial `H = Σ h_c B^(k-c)` mod 2^64, which is exactly associative, so threads may combine
+/// neighbouring chunks in any grouping.
 pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
-    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-    const PRIME: u64 = 0x0000_0100_0000_01b3;
-    fn mix(mut x: u64) -> u64 {
-        // The finaliser of MurmurHash3: spreads every input bit over the output.
-        x ^= x >> 33;
-        x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
-        x ^= x >> 33;
-        x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
-        x ^ (x >> 33)
-    }
-    fn lanes(words: impl Iterator<Item = [u64; 6]>) -> u64 {
-        let mut h = [OFFSET, OFFSET ^ 1, OFFSET ^ 2, OFFSET ^ 3];
-        for w in words {
-            for (k, x) in w.into_iter().enumerate() {
-                let lane = k & 3;
-                h[lane] = (h[lane] ^ x).wrapping_mul(PRIME);
-            }
-        }
-        mix(h[0] ^ mix(h[1] ^ mix(h[2] ^ mix(h[3]))))
-    }
-    let bits =
-        |q: &Vec3, p: &Vec3| [q.x.to_bits(), q.y.to_bits(), q.z.to_bits(), p.x.to_bits(), p.y.to_bits(), p.z.to_bits()];
     // (value, B^chunks) pairs; combine((a, pa), (b, pb)) = (a·pb + b, pa·pb).
     let combine = |(a, pa): (u64, u64), (b, pb): (u64, u64)| (a.wrapping_mul(pb).wrapping_add(b), pa.wrapping_mul(pb));
-    let target = (lanes(std::iter::once(bits(&state.target.q, &state.target.p))), PRIME);
+    let (tq, tp) = (state.target.q, state.target.p);
+    let t = [[tq.x], [tq.y], [tq.z], [tp.x], [tp.y], [tp.z]];
+    let target = (hash_words(exec.unit(), [&t[0], &t[1], &t[2], &t[3], &t[4], &t[5]]), HASH_PRIME);
+    let (q, p) = (state.q.slices(), state.p.slices());
     let agents = exec.reduce_chunks(
         crate::parallel::CHUNK,
         state.n(),
         (0u64, 1u64),
-        |range| (lanes(range.map(|i| bits(&state.q.get(i), &state.p.get(i)))), PRIME),
+        |range| {
+            let (q, p) = (q.range(range.clone()), p.range(range));
+            (hash_words(exec.unit(), [q.x, q.y, q.z, p.x, p.y, p.z]), HASH_PRIME)
+        },
         combine,
     );
     combine(target, agents).0
 }
+
+const HASH_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+const HASH_PRIME: u64 = 0x0000_0100_0000_01b3;
+
+/// Lanes of the state hash: enough independent chains to cover the latency of a vector 64-bit
+/// multiply (8 lanes per AVX-512 instruction, ≈ 15 cycles).
+pub const HASH_LANES: usize = 64;
+
+/// The lanes' hash of six word arrays of one length, folded and mixed to one word.
+#[inline(always)]
+fn hash_words_body(arrays: [&[f64]; 6]) -> u64 {
+    let mut h: [u64; HASH_LANES] = std::array::from_fn(|k| HASH_OFFSET ^ k as u64);
+    for words in arrays {
+        let mut chunks = words.chunks_exact(HASH_LANES);
+        for c in &mut chunks {
+            for k in 0..HASH_LANES {
+                h[k] = (h[k] ^ c[k].to_bits()).wrapping_mul(HASH_PRIME);
+            }
+        }
+        for (h, w) in h.iter_mut().zip(chunks.remainder()) {
+            *h = (*h ^ w.to_bits()).wrapping_mul(HASH_PRIME);
+        }
+    }
+    let mut x = HASH_OFFSET;
+    for lane in h {
+        x = (x ^ lane).wrapping_mul(HASH_PRIME);
+    }
+    // The finaliser of MurmurHash3: spreads every input bit over the output.
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    x ^= x >> 33;
+    x = x.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+    x ^ (x >> 33)
+}
+
+multiversion!(fn hash_words<>(arrays: [&[f64]; 6]) -> u64 => hash_words_body);
 
 /// A complex eigenvalue (re, im).
 pub type Eigenvalue = (f64, f64);

@@ -17,7 +17,7 @@ pub enum VectorUnit {
     Baseline,
     /// x86-64 AVX2 (256-bit vectors).
     Avx2,
-    /// x86-64 AVX-512F (512-bit vectors).
+    /// x86-64 AVX-512 F and DQ (512-bit vectors; DQ's 64-bit multiplies serve the state hash).
     Avx512,
 }
 
@@ -48,7 +48,9 @@ impl VectorUnit {
             #[cfg(target_arch = "x86_64")]
             VectorUnit::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
             #[cfg(target_arch = "x86_64")]
-            VectorUnit::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            VectorUnit::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq")
+            }
             #[cfg(not(target_arch = "x86_64"))]
             _ => false,
         }
@@ -104,16 +106,17 @@ impl FromStr for VectorUnit {
 /// Defines `$name(unit, args…)`, which runs the `#[inline(always)]` function `$body(args…)`
 /// compiled for `unit` (one copy per unit, with the unit's target features enabled).
 macro_rules! multiversion {
-    ($vis:vis fn $name:ident<$(const $c:ident: $ct:ty),*>($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
-        $vis fn $name<$(const $c: $ct),*>(unit: $crate::simd::VectorUnit, $($arg: $ty),*) {
+    ($vis:vis fn $name:ident<$(const $c:ident: $ct:ty),*>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?
+        => $body:ident) => {
+        $vis fn $name<$(const $c: $ct),*>(unit: $crate::simd::VectorUnit, $($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
-            fn avx2<$(const $c: $ct),*>($($arg: $ty),*) {
+            fn avx2<$(const $c: $ct),*>($($arg: $ty),*) $(-> $ret)? {
                 $body::<$($c),*>($($arg),*)
             }
             #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx512f")]
-            fn avx512<$(const $c: $ct),*>($($arg: $ty),*) {
+            #[target_feature(enable = "avx512f,avx512dq")]
+            fn avx512<$(const $c: $ct),*>($($arg: $ty),*) $(-> $ret)? {
                 $body::<$($c),*>($($arg),*)
             }
             match unit {

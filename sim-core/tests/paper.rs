@@ -208,7 +208,9 @@ fn predicted_eigenvalues_match_a_numerical_decomposition() {
 fn golden_hash_after_1000_steps() {
     let mut world = scenario("paper-complete-exact", &[]).world().unwrap();
     world.step_n(1000);
-    assert_eq!(world.state_hash(), 0xd0fe_d5fc_9d23_c09f, "state hash {:#018x}", world.state_hash());
+    // (0xd0fe_d5fc_9d23_c09f with the first release's four-lane hash: the same states, hashed
+    // since by 64 lanes.)
+    assert_eq!(world.state_hash(), 0x1415_9a0f_6828_c740, "state hash {:#018x}", world.state_hash());
 }
 
 #[test]
@@ -334,7 +336,13 @@ fn bad_initial_data_are_refused() {
     let e = World::new(
         sc.model.clone(),
         sc.initial.clone(),
-        sim_core::StepConfig { dt: -1.0, projection: false, threads: 1, vector_unit: None },
+        sim_core::StepConfig {
+            dt: -1.0,
+            projection: false,
+            threads: 1,
+            vector_unit: None,
+            schedule: Default::default(),
+        },
     );
     assert!(e.unwrap_err().to_string().contains("dt"));
 }
