@@ -12,6 +12,7 @@ use crate::model::{Model, Scratch, Small};
 use crate::parallel::Exec;
 use crate::simd::multiversion;
 use crate::state::State;
+use crate::streaming::{Partials, Stages};
 use crate::vectors::{SlicesMut, Vectors};
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
@@ -23,7 +24,55 @@ pub struct Rk4 {
     acc_q: Vectors,
     acc_p: Vectors,
     scratch: Scratch,
+    /// The streaming schedule's partials, when it is used (see [`Schedule`]).
+    streaming: Option<Partials>,
 }
+
+/// How the agents' RK4 stages are organised. Both give the same bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Schedule {
+    /// Streaming where the model allows it and N is beyond the caches, stages otherwise.
+    #[default]
+    Auto,
+    /// One pass over the agents per stage, through stage buffers (4 evaluations per agent).
+    Stages,
+    /// The four stages of each block of agents at once, the stage means recomputed in three
+    /// read-only passes (7 evaluations per agent, a fifth of the memory traffic; the mean field
+    /// on the sphere without flocking only, see [`crate::streaming`]).
+    Streaming,
+}
+
+/// A schedule name that does not exist.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown schedule `{0}` (use auto, stages or streaming)")]
+pub struct UnknownSchedule(pub String);
+
+impl std::str::FromStr for Schedule {
+    type Err = UnknownSchedule;
+    fn from_str(s: &str) -> Result<Self, UnknownSchedule> {
+        match s {
+            "auto" => Ok(Schedule::Auto),
+            "stages" => Ok(Schedule::Stages),
+            "streaming" => Ok(Schedule::Streaming),
+            _ => Err(UnknownSchedule(s.to_string())),
+        }
+    }
+}
+
+impl std::fmt::Display for Schedule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Schedule::Auto => "auto",
+            Schedule::Stages => "stages",
+            Schedule::Streaming => "streaming",
+        })
+    }
+}
+
+/// Agents from which [`Schedule::Auto`] streams. Measured on 2 cores (BENCHMARKS.md): the stage
+/// passes win up to N = 10⁵, where their buffers (192 B per agent) still stream from L3;
+/// streaming wins by 1.5× at 10⁶, where they come from DRAM.
+pub const STREAMING_FROM: usize = 262_144;
 
 /// How `u_γ` is supplied to a step.
 #[derive(Debug, Clone, Copy)]
@@ -45,19 +94,45 @@ impl Input<'_> {
 }
 
 impl Rk4 {
-    /// Buffers for `model`'s agents.
+    /// Buffers for `model`'s agents, on the automatic schedule.
     pub fn new(model: &Model) -> Self {
+        Self::with_schedule(model, Schedule::Auto).expect("the automatic schedule fits every model")
+    }
+
+    /// Buffers for `model`'s agents on `schedule`; `None` if the model cannot stream.
+    pub fn with_schedule(model: &Model, schedule: Schedule) -> Option<Self> {
         let n = model.n();
-        Rk4 {
-            stage: [State::zeros_like(n), State::zeros_like(n)],
-            acc_q: Vectors::zeros(n),
-            acc_p: Vectors::zeros(n),
-            scratch: Scratch::new(n, model.chunk()),
+        let streaming = match schedule {
+            Schedule::Auto => model.is_local_sphere() && n >= STREAMING_FROM,
+            Schedule::Stages => false,
+            Schedule::Streaming if model.is_local_sphere() => true,
+            Schedule::Streaming => return None,
+        };
+        // The streaming schedule keeps only the non-agent variables of the stages.
+        let buffers = if streaming { 0 } else { n };
+        Some(Rk4 {
+            stage: [State::zeros_like(buffers), State::zeros_like(buffers)],
+            acc_q: Vectors::zeros(buffers),
+            acc_p: Vectors::zeros(buffers),
+            scratch: Scratch::new(buffers, model.chunk()),
+            streaming: streaming.then(|| Partials::new(n, model.chunk())),
+        })
+    }
+
+    /// The schedule in use ([`Schedule::Stages`] or [`Schedule::Streaming`]).
+    pub fn schedule(&self) -> Schedule {
+        if self.streaming.is_some() {
+            Schedule::Streaming
+        } else {
+            Schedule::Stages
         }
     }
 
     /// Advances `y` from time `t` to `t + dt`; the bits do not depend on `exec`'s threads.
     pub fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
+        if self.streaming.is_some() {
+            return self.step_streaming(model, input, t, dt, y, exec);
+        }
         let half = 0.5 * dt;
         let t_half = t + half;
         let [a, b] = &mut self.stage;
@@ -70,14 +145,43 @@ impl Rk4 {
         small_stage(a, y, dt, &k3);
         let h6 = dt / 6.0;
         let k4 = finish(model, &input.at(t + dt), a, y, acc_q, acc_p, scratch, exec, h6);
-        let f = |y: &mut Vec3, k: [&Vec3; 4]| *y += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * h6;
-        f(&mut y.target.q, [&k1.target.q, &k2.target.q, &k3.target.q, &k4.target.q]);
-        f(&mut y.target.p, [&k1.target.p, &k2.target.p, &k3.target.p, &k4.target.p]);
-        for c in 0..3 {
-            f(&mut y.frame[c], [&k1.frame[c], &k2.frame[c], &k3.frame[c], &k4.frame[c]]);
-        }
-        y.dissipated += (k1.dissipated + 2.0 * k2.dissipated + 2.0 * k3.dissipated + k4.dissipated) * h6;
+        small_final(y, [&k1, &k2, &k3, &k4], h6);
     }
+
+    /// [`Schedule::Streaming`]: the stages' non-agent variables first (they do not depend on
+    /// the agents), then the agents in [`crate::streaming::step`].
+    fn step_streaming(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
+        let (half, t_half) = (0.5 * dt, t + 0.5 * dt);
+        let [a, b] = &mut self.stage;
+        let s1 = model.stage_frame(&input.at(t), y);
+        let k1 = model.small_derivative(y, &s1, &[]);
+        small_stage(a, y, half, &k1);
+        let s2 = model.stage_frame(&input.at(t_half), a);
+        let k2 = model.small_derivative(a, &s2, &[]);
+        small_stage(b, y, half, &k2);
+        let s3 = model.stage_frame(&input.at(t_half), b);
+        let k3 = model.small_derivative(b, &s3, &[]);
+        small_stage(a, y, dt, &k3);
+        let s4 = model.stage_frame(&input.at(t + dt), a);
+        let k4 = model.small_derivative(a, &s4, &[]);
+        let mut stages = Stages { stage: [s1, s2, s3, s4], small: [k1, k2, k3, k4] };
+        let partials = self.streaming.as_mut().expect("the streaming schedule has its partials");
+        crate::streaming::step(model, &mut stages, dt, y, partials, exec);
+        let [k1, k2, k3, k4] = &stages.small;
+        small_final(y, [k1, k2, k3, k4], dt / 6.0);
+    }
+}
+
+/// `y ← y + (k1 + 2 k2 + 2 k3 + k4)·h6` for the non-agent variables.
+fn small_final(y: &mut State, k: [&Small; 4], h6: f64) {
+    let f = |y: &mut Vec3, k: [&Vec3; 4]| *y += (k[0] + k[1] * 2.0 + k[2] * 2.0 + k[3]) * h6;
+    let [k1, k2, k3, k4] = k;
+    f(&mut y.target.q, [&k1.target.q, &k2.target.q, &k3.target.q, &k4.target.q]);
+    f(&mut y.target.p, [&k1.target.p, &k2.target.p, &k3.target.p, &k4.target.p]);
+    for c in 0..3 {
+        f(&mut y.frame[c], [&k1.frame[c], &k2.frame[c], &k3.frame[c], &k4.frame[c]]);
+    }
+    y.dissipated += (k1.dissipated + 2.0 * k2.dissipated + 2.0 * k3.dissipated + k4.dissipated) * h6;
 }
 
 /// The next stage of the non-agent variables: `y + h k`.
@@ -205,6 +309,6 @@ fn final_update_body(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) {
     }
 }
 
-multiversion!(fn stage_update<>(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64, first: bool)
+multiversion!(pub(crate) fn stage_update<>(next: &mut [f64], acc: &mut [f64], y: &[f64], d: &[f64], h: f64, first: bool)
     => stage_update_body);
-multiversion!(fn final_update<>(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) => final_update_body);
+multiversion!(pub(crate) fn final_update<>(y: &mut [f64], acc: &[f64], d: &[f64], h6: f64) => final_update_body);

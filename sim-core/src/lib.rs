@@ -36,12 +36,13 @@ pub mod records;
 pub mod scenario;
 pub mod simd;
 pub mod state;
+mod streaming;
 pub mod vectors;
 pub mod world;
 
 pub use diagnostics::{fit_decay_rate, DecayFit, Metrics, Prediction};
 pub use geometry::Vec3;
-pub use integrator::Rk4;
+pub use integrator::{Rk4, Schedule};
 pub use model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
 pub use scenario::{Scenario, ScenarioError};
 pub use simd::{VectorUnit, VectorUnitError};

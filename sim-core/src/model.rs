@@ -218,12 +218,50 @@ pub(crate) struct Stage {
     local_sphere: bool,
 }
 
+impl Stage {
+    /// Sets the mean field from the sum of the stage's positions ([`combine_chunk_sums`]):
+    /// `σ q̄` on the sphere, `q̄` on the flat model.
+    pub(crate) fn set_mean_of_sum(&mut self, model: &Model, sum: Vec3) {
+        let mean = sum / model.n() as f64;
+        self.f.mean = if self.sphere { mean * model.spec.sigma } else { mean };
+    }
+}
+
 /// Agents per [`Block`] (a multiple of [`KINETIC_LANES`]): long enough for the vector loop,
 /// short enough that zeroing a block (once per chunk) costs little when N is small.
 pub(crate) const BLOCK: usize = 64;
 
-/// Independent partial sums of the kinetic term (see [`Model::for_blocks`]).
+/// Independent partial sums of the kinetic term (see [`KineticLanes`]).
 const KINETIC_LANES: usize = 8;
+
+/// The kinetic sum of a chunk's blocks in [`KINETIC_LANES`] lanes: agent `j` of the chunk adds to
+/// lane `j mod 8`, and the lanes are combined pairwise. A fixed order (the bits depend neither on
+/// the threads nor on the vector unit) that vectorises, where one running sum would be a chain
+/// of dependent additions.
+#[derive(Default)]
+pub(crate) struct KineticLanes([f64; KINETIC_LANES]);
+
+impl KineticLanes {
+    /// Adds the kinetic terms of a block (every block but a chunk's last is full).
+    #[inline(always)]
+    pub(crate) fn add(&mut self, block: &Block) {
+        let mut e = block.e[..block.len].chunks_exact(KINETIC_LANES);
+        for c in &mut e {
+            for (lane, x) in self.0.iter_mut().zip(c) {
+                *lane += x;
+            }
+        }
+        for (lane, x) in self.0.iter_mut().zip(e.remainder()) {
+            *lane += x;
+        }
+    }
+
+    /// The lanes combined: `((l0 + l1) + (l2 + l3)) + ((l4 + l5) + (l6 + l7))`.
+    pub(crate) fn total(&self) -> f64 {
+        let [a, b, c, d, e, f, g, h] = self.0;
+        ((a + b) + (c + d)) + ((e + f) + (g + h))
+    }
+}
 
 /// The accelerations and kinetic terms of up to [`BLOCK`] consecutive agents: the stage's
 /// derivative, short-lived and small enough to stay in L1.
@@ -232,11 +270,18 @@ pub(crate) struct Block {
     pub(crate) ay: [f64; BLOCK],
     pub(crate) az: [f64; BLOCK],
     e: [f64; BLOCK],
+    /// The number of agents in it.
+    len: usize,
 }
 
 impl Block {
     pub(crate) fn new() -> Self {
-        Block { ax: [0.0; BLOCK], ay: [0.0; BLOCK], az: [0.0; BLOCK], e: [0.0; BLOCK] }
+        Block { ax: [0.0; BLOCK], ay: [0.0; BLOCK], az: [0.0; BLOCK], e: [0.0; BLOCK], len: 0 }
+    }
+
+    /// The accelerations' components.
+    pub(crate) fn a(&self) -> [&[f64]; 3] {
+        [&self.ax[..self.len], &self.ay[..self.len], &self.az[..self.len]]
     }
 
     fn set(&mut self, j: usize, a: Vec3, e: f64) {
@@ -388,6 +433,35 @@ impl Model {
     /// here, in chunks) and, for flocking, the unit positions (in `scratch`).
     pub(crate) fn prepare(&self, u: &Vec3, y: &State, scratch: &mut Scratch, exec: &Exec) -> Stage {
         debug_assert_eq!(y.n(), self.spec.n);
+        let mut stage = self.stage_frame(u, y);
+        let s = &self.spec;
+        let sphere = stage.sphere;
+        let Scratch { unit, sums, .. } = scratch;
+        if s.cooperation == Cooperation::MeanField {
+            stage.set_mean_of_sum(self, chunked_sum(exec, self.chunk(), &y.q, sums));
+        }
+        if s.psi != 0.0 && !sphere {
+            stage.f.mean_p = chunked_sum(exec, self.chunk(), &y.p, sums) / y.n() as f64;
+        }
+        if s.psi != 0.0 && sphere {
+            // O(N) against the O(N²) flocking sum it serves: serial is fine.
+            for (x, q) in unit.iter_mut().zip(y.q.iter()) {
+                *x = q / dot(&q, &q).sqrt();
+            }
+        }
+        stage
+    }
+
+    /// Whether the agents' accelerations depend only on each agent and the stage's shared
+    /// quantities (the mean field on the sphere without flocking), see [`crate::streaming`].
+    pub(crate) fn is_local_sphere(&self) -> bool {
+        let s = &self.spec;
+        s.geometry == Geometry::Sphere && s.cooperation == Cooperation::MeanField && s.psi == 0.0
+    }
+
+    /// A stage's shared quantities from the non-agent variables of `y` only (target, frame); the
+    /// means are left at zero for [`Stage::set_mean_of_sum`].
+    pub(crate) fn stage_frame(&self, u: &Vec3, y: &State) -> Stage {
         let s = &self.spec;
         let (qg, pg) = (y.target.q, y.target.p);
         let sphere = s.geometry == Geometry::Sphere;
@@ -400,24 +474,39 @@ impl Model {
         } else {
             (*u, Vec3::zeros(), Vec3::zeros())
         };
-        let Scratch { unit, sums, .. } = scratch;
-        let mean = match s.cooperation {
-            Cooperation::MeanField => chunked_mean(exec, self.chunk(), &y.q, sums) * if sphere { s.sigma } else { 1.0 },
-            Cooperation::Pairwise(_) => Vec3::zeros(),
-        };
-        let mean_p = if s.psi != 0.0 && !sphere { chunked_mean(exec, self.chunk(), &y.p, sums) } else { Vec3::zeros() };
-        if s.psi != 0.0 && sphere {
-            // O(N) against the O(N²) flocking sum it serves: serial is fine.
-            for (x, q) in unit.iter_mut().zip(y.q.iter()) {
-                *x = q / dot(&q, &q).sqrt();
-            }
-        }
-        let local_sphere = sphere && s.cooperation == Cooperation::MeanField && s.psi == 0.0;
+        let (mean, mean_p) = (Vec3::zeros(), Vec3::zeros());
         Stage {
             f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u, frame: y.frame },
             target_accel: ag,
             sphere,
-            local_sphere,
+            local_sphere: self.is_local_sphere(),
+        }
+    }
+
+    /// The accelerations of one block of agents at positions `q` and velocities `p` on a
+    /// local-sphere stage ([`Model::is_local_sphere`]): one branch-free loop per law and radial
+    /// feedback, on `vector_unit`.
+    #[inline(always)]
+    pub(crate) fn local_block(
+        &self,
+        stage: &Stage,
+        q: Slices<'_>,
+        p: Slices<'_>,
+        vector_unit: VectorUnit,
+        out: &mut Block,
+    ) {
+        debug_assert!(stage.local_sphere);
+        const NONE: u8 = ControlLaw::None.code();
+        const PAPER: u8 = ControlLaw::Paper.code();
+        const EXACT: u8 = ControlLaw::Exact.code();
+        let (f, u) = (&stage.f, vector_unit);
+        match (self.spec.law, self.spec.k0 != 0.0) {
+            (ControlLaw::None | ControlLaw::MatchTarget, false) => local_sphere::<NONE, false>(u, self, f, q, p, out),
+            (ControlLaw::None | ControlLaw::MatchTarget, true) => local_sphere::<NONE, true>(u, self, f, q, p, out),
+            (ControlLaw::Paper, false) => local_sphere::<PAPER, false>(u, self, f, q, p, out),
+            (ControlLaw::Paper, true) => local_sphere::<PAPER, true>(u, self, f, q, p, out),
+            (ControlLaw::Exact, false) => local_sphere::<EXACT, false>(u, self, f, q, p, out),
+            (ControlLaw::Exact, true) => local_sphere::<EXACT, true>(u, self, f, q, p, out),
         }
     }
 
@@ -437,50 +526,24 @@ impl Model {
         mut visit: impl FnMut(usize, &Block, usize),
     ) -> f64 {
         let mut block = Block::new();
-        let mut lanes = [0.0; KINETIC_LANES];
+        let mut kinetic = KineticLanes::default();
         for start in range.clone().step_by(BLOCK) {
             let end = (start + BLOCK).min(range.end);
             let len = end - start;
             if stage.local_sphere {
                 let (q, p) = (y.q.slices().range(start..end), y.p.slices().range(start..end));
-                let k0 = self.spec.k0 != 0.0;
-                // One loop per law and feedback, each without branches (and vectorised).
-                const NONE: u8 = ControlLaw::None.code();
-                const PAPER: u8 = ControlLaw::Paper.code();
-                const EXACT: u8 = ControlLaw::Exact.code();
-                let f = &stage.f;
-                let out = &mut block;
-                match (self.spec.law, k0) {
-                    (ControlLaw::None | ControlLaw::MatchTarget, false) => {
-                        local_sphere::<NONE, false>(vector_unit, self, f, q, p, out)
-                    }
-                    (ControlLaw::None | ControlLaw::MatchTarget, true) => {
-                        local_sphere::<NONE, true>(vector_unit, self, f, q, p, out)
-                    }
-                    (ControlLaw::Paper, false) => local_sphere::<PAPER, false>(vector_unit, self, f, q, p, out),
-                    (ControlLaw::Paper, true) => local_sphere::<PAPER, true>(vector_unit, self, f, q, p, out),
-                    (ControlLaw::Exact, false) => local_sphere::<EXACT, false>(vector_unit, self, f, q, p, out),
-                    (ControlLaw::Exact, true) => local_sphere::<EXACT, true>(vector_unit, self, f, q, p, out),
-                }
+                self.local_block(stage, q, p, vector_unit, &mut block);
             } else {
+                block.len = len;
                 for (j, i) in (start..end).enumerate() {
                     let (a, e) = self.agent(i, y, stage, unit);
                     block.set(j, a, e);
                 }
             }
             visit(start - range.start, &block, len);
-            let mut e = block.e[..len].chunks_exact(KINETIC_LANES);
-            for c in &mut e {
-                for k in 0..KINETIC_LANES {
-                    lanes[k] += c[k];
-                }
-            }
-            for (lane, x) in lanes.iter_mut().zip(e.remainder()) {
-                *lane += x;
-            }
+            kinetic.add(&block);
         }
-        let [a, b, c, d, e, f, g, h] = lanes;
-        ((a + b) + (c + d)) + ((e + f) + (g + h))
+        kinetic.total()
     }
 
     /// The acceleration of agent `i` and its contribution to `2N E_k`.
@@ -504,9 +567,13 @@ impl Model {
         Small {
             target: crate::state::Body { q: y.target.p, p: stage.target_accel },
             frame: [cross(&w, &y.frame[0]), cross(&w, &y.frame[1]), cross(&w, &y.frame[2])],
-            // 2 c_p E_k with E_k = (1/2N) Σ |v_i|².
-            dissipated: self.spec.c_p * total * self.inv_n,
+            dissipated: self.dissipation_rate(total),
         }
+    }
+
+    /// `2 c_p E_k` with `E_k = (1/2N) Σ |v_i|²`, from the kinetic sum `Σ |v_i|²`.
+    pub(crate) fn dissipation_rate(&self, kinetic_total: f64) -> f64 {
+        self.spec.c_p * kinetic_total * self.inv_n
     }
 
     /// The acceleration of agent `i` on the sphere and its `|v_i|²` in the moving frame.
@@ -646,6 +713,7 @@ fn local_sphere_block<const LAW: u8, const K0: bool>(
     out: &mut Block,
 ) {
     let n = q.len();
+    out.len = n;
     let p = p.range(0..n);
     let (ax, ay, az, e) = (&mut out.ax[..n], &mut out.ay[..n], &mut out.az[..n], &mut out.e[..n]);
     let law = ControlLaw::from_code(LAW);
@@ -686,8 +754,8 @@ fn flocking_sphere(i: usize, x: &[Vec3], p: &Vectors) -> Vec3 {
     acc
 }
 
-/// The mean of the vectors: chunk sums in index order, combined in chunk order.
-fn chunked_mean(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec3 {
+/// The sum of the vectors: chunk sums in index order, combined in chunk order.
+fn chunked_sum(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec3 {
     let v = v.slices();
     exec.map_ranges(chunk, v.len(), sums, |range| {
         let v = v.range(range);
@@ -699,9 +767,14 @@ fn chunked_mean(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Ve
         }
         Vec3::new(x, y, z)
     });
+    combine_chunk_sums(sums)
+}
+
+/// Chunk sums combined in chunk order.
+pub(crate) fn combine_chunk_sums(sums: &[Vec3]) -> Vec3 {
     let mut total = Vec3::zeros();
-    for s in sums.iter() {
+    for s in sums {
         total += s;
     }
-    total / v.len() as f64
+    total
 }

@@ -313,7 +313,8 @@ impl Scenario {
         let initial = State::new(target, q, p, mode)?;
 
         let model = Model::new(model_spec(&file, initial.n())?)?;
-        let step = StepConfig { dt, projection: file.projection, threads: 1, vector_unit: None };
+        let step =
+            StepConfig { dt, projection: file.projection, threads: 1, vector_unit: None, schedule: Default::default() };
         let fit_window = match file.fit_window {
             Some(w) if !(w[0].is_finite() && w[1].is_finite() && w[0] < w[1]) => {
                 return Err(ScenarioError::Invalid {

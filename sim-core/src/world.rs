@@ -1,7 +1,7 @@
 //! A run: validated model, state, integer step counter and the RK4 buffers.
 
 use crate::geometry::Vec3;
-use crate::integrator::{Input, Rk4};
+use crate::integrator::{Input, Rk4, Schedule};
 use crate::model::{Geometry, Model, TargetLaw};
 use crate::parallel::Exec;
 use crate::simd::{VectorUnit, VectorUnitError};
@@ -21,6 +21,8 @@ pub struct StepConfig {
     /// The vector unit of the agent loops; `None`: the best one of the CPU. The bits do not
     /// depend on it either.
     pub vector_unit: Option<VectorUnit>,
+    /// How the RK4 stages run over the agents; the bits do not depend on it.
+    pub schedule: Schedule,
 }
 
 /// A run that cannot be set up.
@@ -52,6 +54,9 @@ pub enum WorldError {
     /// The vector unit asked for is not on this CPU.
     #[error(transparent)]
     VectorUnit(#[from] VectorUnitError),
+    /// The streaming schedule was asked for a model whose agents couple otherwise.
+    #[error("the streaming schedule needs model = \"sphere\" with the mean field (no kernel) and psi = 0")]
+    ScheduleNotForModel,
 }
 
 /// The simulation: `t = step · dt`, never accumulated.
@@ -85,7 +90,7 @@ impl World {
         } else if config.projection {
             return Err(WorldError::ProjectionOnFlat);
         }
-        let rk4 = Rk4::new(&model);
+        let rk4 = Rk4::with_schedule(&model, config.schedule).ok_or(WorldError::ScheduleNotForModel)?;
         let mut exec = Exec::with_threads(config.threads)?;
         if let Some(unit) = config.vector_unit {
             exec = exec.with_unit(unit)?;
@@ -152,6 +157,11 @@ impl World {
     /// The current state.
     pub fn state(&self) -> &State {
         &self.state
+    }
+
+    /// The RK4 schedule in use ([`Schedule::Stages`] or [`Schedule::Streaming`]).
+    pub fn schedule(&self) -> Schedule {
+        self.rk4.schedule()
     }
 
     /// The vector unit the agent loops run on.

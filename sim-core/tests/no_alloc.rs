@@ -40,6 +40,16 @@ fn stepping_allocates_nothing_on_any_path() {
         let after = ALLOCATIONS.load(Ordering::SeqCst);
         assert_eq!(after, before, "{overrides:?}: {} allocations in 100 steps", after - before);
     }
+    // The streaming schedule.
+    let text = sim_core::scenario::builtin("paper-complete-exact").unwrap();
+    let mut sc = sim_core::Scenario::parse(text, &[], None).unwrap();
+    sc.step.schedule = sim_core::Schedule::Streaming;
+    let mut world = sc.world().unwrap();
+    world.step();
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    world.step_n(100);
+    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    assert_eq!(after, before, "streaming: {} allocations in 100 steps", after - before);
     // The parallel path: several chunks on a thread pool, plus the state hash.
     let text = sim_core::scenario::builtin("large-random").unwrap();
     let mut sc = sim_core::Scenario::parse(text, &["random.n=5000".to_string()], None).unwrap();

@@ -1,19 +1,33 @@
 //! Parallel code gives the same bits as serial code, and every vector unit the same bits as the
 //! baseline, on every path.
 
-use sim_core::{scenario, Scenario, VectorUnit};
+use sim_core::{scenario, Scenario, Schedule, VectorUnit};
 
 fn run(overrides: &[&str], threads: usize, steps: u64) -> (u64, sim_core::State) {
     run_on(overrides, threads, None, steps)
 }
 
 fn run_on(overrides: &[&str], threads: usize, unit: Option<VectorUnit>, steps: u64) -> (u64, sim_core::State) {
+    run_with(overrides, threads, unit, Schedule::Auto, steps)
+}
+
+fn run_with(
+    overrides: &[&str],
+    threads: usize,
+    unit: Option<VectorUnit>,
+    schedule: Schedule,
+    steps: u64,
+) -> (u64, sim_core::State) {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
     sc.step.threads = threads;
     sc.step.vector_unit = unit;
+    sc.step.schedule = schedule;
     let mut world = sc.world().unwrap();
     assert_eq!(world.vector_unit(), unit.unwrap_or_else(VectorUnit::best));
+    if schedule != Schedule::Auto {
+        assert_eq!(world.schedule(), schedule);
+    }
     world.step_n(steps);
     (world.state_hash(), world.state().clone())
 }
@@ -56,6 +70,43 @@ fn vector_units_do_not_change_a_bit() {
             assert_eq!(other.0, baseline.0, "{overrides:?}: hash on {unit}");
             assert_eq!(other.1, baseline.1, "{overrides:?}: state on {unit}");
         }
+    }
+}
+
+#[test]
+fn the_streaming_schedule_gives_the_bits_of_the_stage_passes() {
+    // Several chunks with a short last one and a short last block; every law, the radial
+    // feedback, projection, and an external input held over the step.
+    for overrides in [
+        vec!["random.n=2500"],
+        vec!["random.n=2100", "law=paper", "k0=2.0", "projection=true"],
+        vec!["random.n=1100", "law=none", "target_law=external"],
+        vec!["random.n=5"],
+    ] {
+        let stages = run_with(&overrides, 1, Some(VectorUnit::Baseline), Schedule::Stages, 15);
+        for (threads, unit) in [(1, None), (2, None), (3, Some(VectorUnit::Baseline))] {
+            let streaming = run_with(&overrides, threads, unit, Schedule::Streaming, 15);
+            assert_eq!(streaming.0, stages.0, "{overrides:?}: hash, {threads} threads, {unit:?}");
+            assert_eq!(streaming.1, stages.1, "{overrides:?}: state, {threads} threads, {unit:?}");
+        }
+    }
+    // Large N streams by default, small N does not.
+    let world = |n: usize| {
+        let o = [format!("random.n={n}")];
+        Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap().world().unwrap()
+    };
+    assert_eq!(world(sim_core::integrator::STREAMING_FROM).schedule(), Schedule::Streaming);
+    assert_eq!(world(1000).schedule(), Schedule::Stages);
+}
+
+#[test]
+fn the_streaming_schedule_is_refused_where_agents_couple_otherwise() {
+    for overrides in [vec!["kernel=cucker-smale"], vec!["psi=1.0"], vec!["model=flat", "law=target"]] {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+        sc.step.schedule = Schedule::Streaming;
+        let err = sc.world().unwrap_err().to_string();
+        assert!(err.contains("streaming schedule needs"), "{overrides:?}: {err}");
     }
 }
 

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use sim_core::scenario::{self, ExternalInit};
-use sim_core::{records, Scenario, VectorUnit};
+use sim_core::{records, Scenario, Schedule, VectorUnit};
 use std::path::{Path, PathBuf};
 
 /// Where the scenario comes from and what overrides it.
@@ -33,6 +33,11 @@ pub struct ScenarioArgs {
     /// avx2 or avx512 (the results are bit-identical for any choice).
     #[arg(long, default_value = "auto", value_name = "UNIT")]
     pub vector_unit: String,
+    /// How RK4 runs over the agents: auto, stages (one pass per stage) or streaming (the mean
+    /// field on the sphere: all four stages per block of agents; faster beyond the caches). The
+    /// results are bit-identical.
+    #[arg(long, default_value = "auto", value_name = "SCHEDULE")]
+    pub schedule: Schedule,
 }
 
 impl ScenarioArgs {
@@ -60,6 +65,7 @@ impl ScenarioArgs {
         sc.step.vector_unit = VectorUnit::parse_choice(&self.vector_unit)
             .and_then(|u| u.map(VectorUnit::check).transpose())
             .context("--vector-unit")?;
+        sc.step.schedule = self.schedule;
         Ok(sc)
     }
 }

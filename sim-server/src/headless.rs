@@ -123,12 +123,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
     print!("{}", summary(&sc, &world, &initial, &last, &prediction, fit, sup_d));
     let agent_steps = (world.step_index() - start) as f64 * world.model().n() as f64;
     println!(
-        "wall time       {wall:.3} s for {} steps; integration {:.3} s: {:.4e} agent-steps/s on {} thread(s), {}",
+        "wall time       {wall:.3} s for {} steps; integration {:.3} s: {:.4e} agent-steps/s on {} thread(s), {}, {}",
         world.step_index() - start,
         stepping.as_secs_f64(),
         agent_steps / stepping.as_secs_f64(),
         sc.step.threads,
         world.vector_unit(),
+        world.schedule(),
     );
     Ok(())
 }

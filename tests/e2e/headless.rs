@@ -163,6 +163,34 @@ fn the_vector_unit_is_reported_and_a_bad_one_is_named() {
     assert!(stderr(&out).contains("--vector-unit: unknown vector unit `sse9`"), "{}", stderr(&out));
 }
 
+#[test]
+fn the_schedules_give_the_same_records_and_a_bad_one_is_refused() {
+    let dir = TestDir::new("schedule");
+    let mut outputs = Vec::new();
+    for schedule in ["stages", "streaming"] {
+        let states = dir.path(&format!("{schedule}.csv"));
+        let out = sim_server(&[
+            "run",
+            "--scenario",
+            "paper-complete-exact",
+            "--until",
+            "2",
+            "--schedule",
+            schedule,
+            "--states",
+            states.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(stdout(&out).contains(&format!(", {schedule}\n")), "{}", stdout(&out));
+        outputs.push(std::fs::read_to_string(&states).unwrap());
+    }
+    assert!(outputs[0].lines().count() > 100);
+    assert_eq!(outputs[0], outputs[1], "the states CSVs differ between the schedules");
+    let out = sim_server(&["run", "--scenario", "paper-complete-exact", "--schedule", "streaming", "--set", "psi=1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("the streaming schedule needs"), "{}", stderr(&out));
+}
+
 fn sim_core_scenario_text() -> String {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper-complete-exact.toml");
     std::fs::read_to_string(path).unwrap()

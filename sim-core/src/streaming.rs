@@ -1,0 +1,233 @@
+//! RK4 for the mean field on the sphere in four streaming passes over the agents, for N beyond
+//! the caches.
+//!
+//! When every agent's acceleration depends only on itself and on the stage's shared quantities
+//! ([`Model::is_local_sphere`]), the agents couple only through the four stage means `q̄_s`, and
+//! each can be recomputed from `y` alone: `q̄_1` and `q̄_2` need `y` (pass 0), `q̄_3` one
+//! evaluation of the right-hand side per agent (pass 1), `q̄_4` two (pass 2); the last pass runs
+//! all four stages of a block of agents in L1 and writes `y`. That is 7 evaluations instead of
+//! 4, but the agents' data cross memory 5 times (4 reads and 1 write of `y`) instead of about 23
+//! (stage buffers, accumulators and the means' passes, see [`crate::integrator`]).
+//!
+//! Every value is computed by the same expression, and every sum in the same order, as in the
+//! stage passes of [`crate::Rk4`], so the bits are the same (`sim-core/tests/threads.rs`).
+
+use crate::geometry::Vec3;
+use crate::integrator::{final_update, stage_update};
+use crate::model::{Block, KineticLanes, Model, Small, Stage, BLOCK};
+use crate::parallel::{n_chunks, Exec};
+use crate::state::State;
+use crate::vectors::{Slices, SlicesMut};
+
+/// The per-chunk partials of the streaming step.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Partials {
+    /// Pass 0: the sums of the positions of stages 1 and 2.
+    sums: Vec<[Vec3; 2]>,
+    /// Passes 1 and 2: the sums of the positions of stage 3, then 4.
+    sum: Vec<Vec3>,
+    /// Pass 3: the kinetic sums of the four stages.
+    kinetic: Vec<[f64; 4]>,
+}
+
+impl Partials {
+    pub(crate) fn new(n: usize, chunk: usize) -> Self {
+        let k = n_chunks(n, chunk);
+        Partials { sums: vec![[Vec3::zeros(); 2]; k], sum: vec![Vec3::zeros(); k], kinetic: vec![[0.0; 4]; k] }
+    }
+}
+
+/// One block's RK4 stage state, by component: positions, velocities, and `k1 + 2 k2 + …`.
+struct Local {
+    q: [[f64; BLOCK]; 3],
+    p: [[f64; BLOCK]; 3],
+    acc_q: [[f64; BLOCK]; 3],
+    acc_p: [[f64; BLOCK]; 3],
+}
+
+/// The stages' shared quantities and derivatives of the non-agent variables (target, frame),
+/// which do not depend on the agents; each stage's mean is set once its pass has summed it.
+pub(crate) struct Stages {
+    pub(crate) stage: [Stage; 4],
+    pub(crate) small: [Small; 4],
+}
+
+/// Advances `y` by one RK4 step of `dt`, `stages` holding the four stages' shared quantities
+/// without their means.
+pub(crate) fn step(model: &Model, stages: &mut Stages, dt: f64, y: &mut State, partials: &mut Partials, exec: &Exec) {
+    let (half, h6) = (0.5 * dt, dt / 6.0);
+    let (chunk, unit) = (model.chunk(), exec.unit());
+    let n = y.n();
+    let (yq, yp) = (y.q.slices(), y.p.slices());
+
+    // Pass 0: q̄_1 = mean(q), q̄_2 = mean(q + p h/2).
+    exec.map_ranges(chunk, n, &mut partials.sums, |range| {
+        let (q, p) = (yq.range(range.clone()), yp.range(range));
+        let mut sums = [Vec3::zeros(); 2];
+        for (c, (q, p)) in [(q.x, p.x), (q.y, p.y), (q.z, p.z)].into_iter().enumerate() {
+            let (mut s1, mut s2) = (0.0, 0.0);
+            for j in 0..q.len() {
+                s1 += q[j];
+                s2 += q[j] + p[j] * half;
+            }
+            sums[0][c] = s1;
+            sums[1][c] = s2;
+        }
+        sums
+    });
+    for s in 0..2 {
+        let sum = combine(partials.sums.iter().map(|x| x[s]));
+        stages.stage[s].set_mean_of_sum(model, sum);
+    }
+
+    // Pass 1: q̄_3 = mean(q + p_2 h/2), p_2 = p + a_1 h/2.
+    let s1 = &stages.stage[0];
+    exec.map_ranges(chunk, n, &mut partials.sum, |range| {
+        let mut block = Block::new();
+        let mut sum = [0.0; 3];
+        for start in range.clone().step_by(BLOCK) {
+            let (q, p) =
+                (yq.range(start..(start + BLOCK).min(range.end)), yp.range(start..(start + BLOCK).min(range.end)));
+            model.local_block(s1, q, p, unit, &mut block);
+            for (c, (q, (p, a))) in components(q).into_iter().zip(components(p).into_iter().zip(block.a())).enumerate()
+            {
+                for j in 0..q.len() {
+                    let p2 = p[j] + a[j] * half;
+                    sum[c] += q[j] + p2 * half;
+                }
+            }
+        }
+        Vec3::from(sum)
+    });
+    stages.stage[2].set_mean_of_sum(model, combine(partials.sum.iter().copied()));
+
+    // Pass 2: q̄_4 = mean(q + p_3 h), p_3 = p + a_2 h/2.
+    let [s1, s2, ..] = &stages.stage;
+    exec.map_ranges(chunk, n, &mut partials.sum, |range| {
+        let (mut block, mut local) = (Block::new(), Local::new());
+        let mut sum = [0.0; 3];
+        for start in range.clone().step_by(BLOCK) {
+            let (q, p) =
+                (yq.range(start..(start + BLOCK).min(range.end)), yp.range(start..(start + BLOCK).min(range.end)));
+            let len = q.len();
+            model.local_block(s1, q, p, unit, &mut block);
+            local.first_stage(unit, q, p, &block, half);
+            model.local_block(s2, local.q(len), local.p(len), unit, &mut block);
+            for (c, (q, (p, a))) in components(q).into_iter().zip(components(p).into_iter().zip(block.a())).enumerate()
+            {
+                for j in 0..len {
+                    let p3 = p[j] + a[j] * half;
+                    sum[c] += q[j] + p3 * dt;
+                }
+            }
+        }
+        Vec3::from(sum)
+    });
+    stages.stage[3].set_mean_of_sum(model, combine(partials.sum.iter().copied()));
+
+    // Pass 3: the four stages of each block, then y ← y + (k1 + 2 k2 + 2 k3 + k4) h/6.
+    let stage = &stages.stage;
+    exec.map_chunks(chunk, (&mut y.q, &mut y.p), &mut partials.kinetic, |_, (mut q, mut p)| {
+        let (mut block, mut local) = (Block::new(), Local::new());
+        let mut kinetic: [KineticLanes; 4] = Default::default();
+        for start in (0..q.len()).step_by(BLOCK) {
+            let j = start..(start + BLOCK).min(q.len());
+            let len = j.len();
+            let (bq, bp) = (slices(&q, &j), slices(&p, &j));
+            model.local_block(&stage[0], bq, bp, unit, &mut block);
+            kinetic[0].add(&block);
+            local.first_stage(unit, bq, bp, &block, half);
+            model.local_block(&stage[1], local.q(len), local.p(len), unit, &mut block);
+            kinetic[1].add(&block);
+            local.next_stage(unit, bq, bp, &block, half);
+            model.local_block(&stage[2], local.q(len), local.p(len), unit, &mut block);
+            kinetic[2].add(&block);
+            local.next_stage(unit, bq, bp, &block, dt);
+            model.local_block(&stage[3], local.q(len), local.p(len), unit, &mut block);
+            kinetic[3].add(&block);
+            local.finish(unit, part(&mut q, &j), part(&mut p, &j), &block, h6);
+        }
+        kinetic.map(|k| k.total())
+    });
+    for s in 0..4 {
+        let mut total = 0.0;
+        for k in &partials.kinetic {
+            total += k[s];
+        }
+        stages.small[s].dissipated = model.dissipation_rate(total);
+    }
+}
+
+/// Chunk sums combined in chunk order.
+fn combine(sums: impl Iterator<Item = Vec3>) -> Vec3 {
+    let mut total = Vec3::zeros();
+    for s in sums {
+        total += s;
+    }
+    total
+}
+
+fn components(s: Slices<'_>) -> [&[f64]; 3] {
+    [s.x, s.y, s.z]
+}
+
+fn slices<'a>(s: &'a SlicesMut<'_>, j: &std::ops::Range<usize>) -> Slices<'a> {
+    Slices { x: &s.x[j.clone()], y: &s.y[j.clone()], z: &s.z[j.clone()] }
+}
+
+fn part<'a>(s: &'a mut SlicesMut<'_>, j: &std::ops::Range<usize>) -> [&'a mut [f64]; 3] {
+    [&mut s.x[j.clone()], &mut s.y[j.clone()], &mut s.z[j.clone()]]
+}
+
+impl Local {
+    fn new() -> Self {
+        let z = [[0.0; BLOCK]; 3];
+        Local { q: z, p: z, acc_q: z, acc_p: z }
+    }
+
+    fn q(&self, len: usize) -> Slices<'_> {
+        Slices { x: &self.q[0][..len], y: &self.q[1][..len], z: &self.q[2][..len] }
+    }
+
+    fn p(&self, len: usize) -> Slices<'_> {
+        Slices { x: &self.p[0][..len], y: &self.p[1][..len], z: &self.p[2][..len] }
+    }
+
+    /// Stage 2 from `y` = (q, p) and `a_1`: `q_2 = q + p h`, `p_2 = p + a_1 h`, `acc = k1`.
+    fn first_stage(&mut self, unit: crate::VectorUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+        self.advance(unit, q, p, a, h, true);
+    }
+
+    /// The next stage from the current one (in place) and its acceleration: `q' = q + p_s h`,
+    /// `p' = p + a_s h`, `acc += 2 k_s`.
+    fn next_stage(&mut self, unit: crate::VectorUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+        self.advance(unit, q, p, a, h, false);
+    }
+
+    fn advance(&mut self, unit: crate::VectorUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64, first: bool) {
+        let len = q.len();
+        let Local { q: lq, p: lp, acc_q, acc_p } = self;
+        // The velocity of the current stage is the derivative of the position: p of `y` for
+        // stage 1, the local one afterwards. The positions are updated first, while `lp` still
+        // holds the current stage.
+        for c in 0..3 {
+            let (y, d): (&[f64], &[f64]) =
+                if first { (components(q)[c], components(p)[c]) } else { (components(q)[c], &lp[c][..len]) };
+            stage_update(unit, &mut lq[c][..len], &mut acc_q[c][..len], y, d, h, first);
+        }
+        for (c, a) in a.a().into_iter().enumerate() {
+            stage_update(unit, &mut lp[c][..len], &mut acc_p[c][..len], components(p)[c], a, h, first);
+        }
+    }
+
+    /// `y ← y + (acc + k4) h/6` for the block's `y` components.
+    fn finish(&self, unit: crate::VectorUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
+        let len = q[0].len();
+        for (c, y) in q.into_iter().enumerate() {
+            final_update(unit, y, &self.acc_q[c][..len], &self.p[c][..len], h6);
+        }
+        for (c, (y, a)) in p.into_iter().zip(a.a()).enumerate() {
+            final_update(unit, y, &self.acc_p[c][..len], a, h6);
+        }
+    }
+}
