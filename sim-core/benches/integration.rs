@@ -1,5 +1,5 @@
 //! Integration throughput: RK4 steps of the mean-field and the kernel paths, serial and on two
-//! threads, and the cost of the state hash. Seeded (`large-random`), sized for a few minutes on
+//! threads, the two schedules at large N, and the cost of the state hash. Seeded (`large-random`), sized for a few minutes on
 //! 2 cores; `cargo test --benches` (or `cargo bench -- --test`) runs each once as a check.
 //!
 //!     cargo bench -p sim-core --bench integration
@@ -7,15 +7,20 @@
 //! Throughput is in agent-steps (mean field, hash) or pair evaluations (kernel) per second.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use sim_core::{scenario, Scenario, World};
+use sim_core::{scenario, Scenario, Schedule, World};
 use std::hint::black_box;
 use std::time::Duration;
 
 fn world(n: usize, threads: usize, extra: &[&str]) -> World {
+    world_on(n, threads, extra, Schedule::Auto)
+}
+
+fn world_on(n: usize, threads: usize, extra: &[&str], schedule: Schedule) -> World {
     let mut o = vec![format!("random.n={n}")];
     o.extend(extra.iter().map(|s| s.to_string()));
     let mut sc = Scenario::parse(scenario::builtin("large-random").expect("built-in"), &o, None).expect("valid");
     sc.step.threads = threads;
+    sc.step.schedule = schedule;
     let mut w = sc.world().expect("world");
     w.step();
     w
@@ -30,6 +35,21 @@ fn mean_field(c: &mut Criterion) {
         for threads in [1, 2] {
             let mut w = world(n, threads, &[]);
             g.bench_with_input(BenchmarkId::new(format!("{threads}t"), n), &n, |b, _| b.iter(|| w.step()));
+        }
+    }
+    g.finish();
+}
+
+fn schedules(c: &mut Criterion) {
+    let mut g = c.benchmark_group("mean_field_schedule");
+    g.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(10);
+    for n in [10_000usize, 100_000, 1_000_000] {
+        g.throughput(Throughput::Elements(n as u64));
+        for threads in [1, 2] {
+            for (name, schedule) in [("stages", Schedule::Stages), ("streaming", Schedule::Streaming)] {
+                let mut w = world_on(n, threads, &[], schedule);
+                g.bench_with_input(BenchmarkId::new(format!("{name}_{threads}t"), n), &n, |b, _| b.iter(|| w.step()));
+            }
         }
     }
     g.finish();
@@ -57,9 +77,19 @@ fn hash(c: &mut Criterion) {
     for threads in [1, 2] {
         let w = world(n, threads, &[]);
         g.bench_with_input(BenchmarkId::new(format!("{threads}t"), n), &n, |b, _| b.iter(|| black_box(w.state_hash())));
+        // The server's way: hashed inside the step's last pass; against the step alone.
+        let mut w = world(n, threads, &[]);
+        g.bench_with_input(BenchmarkId::new(format!("step_{threads}t"), n), &n, |b, _| b.iter(|| w.step()));
+        w.hash_every_step(true);
+        g.bench_with_input(BenchmarkId::new(format!("step_hashed_{threads}t"), n), &n, |b, _| {
+            b.iter(|| {
+                w.step();
+                black_box(w.state_hash())
+            })
+        });
     }
     g.finish();
 }
 
-criterion_group!(benches, mean_field, kernel, hash);
+criterion_group!(benches, mean_field, schedules, kernel, hash);
 criterion_main!(benches);

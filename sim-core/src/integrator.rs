@@ -7,6 +7,7 @@
 //! (`y + h·k`, then `y + (((k1 + 2 k2) + 2 k3) + k4)·h/6`), so the bits are those of the textbook
 //! scheme. All buffers are allocated once in [`Rk4::new`]; a step allocates nothing.
 
+use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
 use crate::model::{Model, Scratch, Small};
 use crate::parallel::Exec;
@@ -26,6 +27,20 @@ pub struct Rk4 {
     scratch: Scratch,
     /// The streaming schedule's partials, when it is used (see [`Schedule`]).
     streaming: Option<Partials>,
+    /// The hashes of the agents' chunks after the last step, when [`Rk4::set_hashing`] is on.
+    hashes: ChunkHashes,
+}
+
+/// The state hash's chunk hashes, computed in the step's last pass while the agents are in cache.
+#[derive(Debug, Clone, Default)]
+struct ChunkHashes {
+    /// Asked for, and possible: the pass chunks are the hash's chunks.
+    on: bool,
+    /// `hashes` hold the state after the last step.
+    fresh: bool,
+    hashes: Vec<u64>,
+    /// Per chunk of the last pass: (kinetic sum, hash).
+    finals: Vec<(f64, u64)>,
 }
 
 /// How the agents' RK4 stages are organised. Both give the same bits.
@@ -116,7 +131,24 @@ impl Rk4 {
             acc_p: Vectors::zeros(buffers),
             scratch: Scratch::new(buffers, model.chunk()),
             streaming: streaming.then(|| Partials::new(n, model.chunk())),
+            hashes: ChunkHashes::default(),
         })
+    }
+
+    /// Computes the chunk hashes of the state hash in each step's last pass (see
+    /// [`Rk4::chunk_hashes`]); only the O(N) paths hash in the step, the others never do.
+    pub(crate) fn set_hashing(&mut self, model: &Model, on: bool) {
+        let on = on && model.chunk() == crate::parallel::CHUNK;
+        let k = crate::parallel::n_chunks(model.n(), crate::parallel::CHUNK);
+        // The stage passes carry (kinetic, hash) per chunk out of the last pass; streaming
+        // carries its own.
+        let finals = if on && self.streaming.is_none() { k } else { 0 };
+        self.hashes = ChunkHashes { on, fresh: false, hashes: vec![0; k], finals: vec![(0.0, 0); finals] };
+    }
+
+    /// The chunk hashes of the state the last step produced, if the step computed them.
+    pub(crate) fn chunk_hashes(&self) -> Option<&[u64]> {
+        self.hashes.fresh.then_some(&self.hashes.hashes[..])
     }
 
     /// The schedule in use ([`Schedule::Stages`] or [`Schedule::Streaming`]).
@@ -144,7 +176,9 @@ impl Rk4 {
         let k3 = pass(model, &input.at(t_half), b, y, a, acc_q, acc_p, scratch, exec, dt, false);
         small_stage(a, y, dt, &k3);
         let h6 = dt / 6.0;
-        let k4 = finish(model, &input.at(t + dt), a, y, acc_q, acc_p, scratch, exec, h6);
+        let hashes = &mut self.hashes;
+        let k4 = finish(model, &input.at(t + dt), a, y, acc_q, acc_p, scratch, exec, h6, hashes);
+        hashes.fresh = hashes.on;
         small_final(y, [&k1, &k2, &k3, &k4], h6);
     }
 
@@ -166,7 +200,9 @@ impl Rk4 {
         let k4 = model.small_derivative(a, &s4, &[]);
         let mut stages = Stages { stage: [s1, s2, s3, s4], small: [k1, k2, k3, k4] };
         let partials = self.streaming.as_mut().expect("the streaming schedule has its partials");
-        crate::streaming::step(model, &mut stages, dt, y, partials, exec);
+        let hashes = self.hashes.on.then_some(&mut self.hashes.hashes[..]);
+        crate::streaming::step(model, &mut stages, dt, y, partials, exec, hashes);
+        self.hashes.fresh = self.hashes.on;
         let [k1, k2, k3, k4] = &stages.small;
         small_final(y, [k1, k2, k3, k4], dt / 6.0);
     }
@@ -245,15 +281,17 @@ fn finish(
     scratch: &mut Scratch,
     exec: &Exec,
     h6: f64,
+    hashes: &mut ChunkHashes,
 ) -> Small {
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    let (chunk, vector_unit) = (model.chunk(), exec.unit());
+    let (chunk, vector_unit, hash) = (model.chunk(), exec.unit(), hashes.on);
     let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
-    exec.map_chunks(chunk, parts, kinetic, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
+    let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
+    let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ((SlicesMut<'_>, SlicesMut<'_>), _)| {
         let base = c * chunk;
-        model.for_blocks(&stage, input, base..base + yq.len(), unit, vector_unit, |start, block, len| {
+        let kinetic = model.for_blocks(&stage, input, base..base + yq.len(), unit, vector_unit, |start, block, len| {
             let (i, j) = (base + start, start..start + len);
             let dq = input.p.slices().range(i..i + len);
             let (yq, yp, aq, ap) = (part(&mut yq, &j), part(&mut yp, &j), part(&mut aq, &j), part(&mut ap, &j));
@@ -264,8 +302,25 @@ fn finish(
             for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
                 final_update(vector_unit, y, a, d, h6);
             }
-        })
-    });
+        });
+        // The chunk is still in cache: hashing it now costs a fraction of a later pass.
+        let h = if hash { chunk_hash(vector_unit, yq.as_slices(), yp.as_slices()) } else { 0 };
+        (kinetic, h)
+    };
+    if hash {
+        exec.map_chunks(
+            chunk,
+            parts,
+            finals,
+            |c, parts: ((SlicesMut<'_>, SlicesMut<'_>), (SlicesMut<'_>, SlicesMut<'_>))| run(c, parts),
+        );
+        for ((k, h), (e, x)) in kinetic.iter_mut().zip(hashes.hashes.iter_mut()).zip(hashes.finals.iter()) {
+            *k = *e;
+            *h = *x;
+        }
+    } else {
+        exec.map_chunks(chunk, parts, kinetic, |c, parts| run(c, parts).0);
+    }
     model.small_derivative(input, &stage, kinetic)
 }
 

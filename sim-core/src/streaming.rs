@@ -12,6 +12,7 @@
 //! Every value is computed by the same expression, and every sum in the same order, as in the
 //! stage passes of [`crate::Rk4`], so the bits are the same (`sim-core/tests/threads.rs`).
 
+use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
 use crate::integrator::{final_update, stage_update};
 use crate::model::{Block, KineticLanes, Model, Small, Stage, BLOCK};
@@ -26,14 +27,14 @@ pub(crate) struct Partials {
     sums: Vec<[Vec3; 2]>,
     /// Passes 1 and 2: the sums of the positions of stage 3, then 4.
     sum: Vec<Vec3>,
-    /// Pass 3: the kinetic sums of the four stages.
-    kinetic: Vec<[f64; 4]>,
+    /// Pass 3: the kinetic sums of the four stages and the chunk's hash.
+    finals: Vec<([f64; 4], u64)>,
 }
 
 impl Partials {
     pub(crate) fn new(n: usize, chunk: usize) -> Self {
         let k = n_chunks(n, chunk);
-        Partials { sums: vec![[Vec3::zeros(); 2]; k], sum: vec![Vec3::zeros(); k], kinetic: vec![[0.0; 4]; k] }
+        Partials { sums: vec![[Vec3::zeros(); 2]; k], sum: vec![Vec3::zeros(); k], finals: vec![([0.0; 4], 0); k] }
     }
 }
 
@@ -53,8 +54,17 @@ pub(crate) struct Stages {
 }
 
 /// Advances `y` by one RK4 step of `dt`, `stages` holding the four stages' shared quantities
-/// without their means.
-pub(crate) fn step(model: &Model, stages: &mut Stages, dt: f64, y: &mut State, partials: &mut Partials, exec: &Exec) {
+/// without their means; writes the state hash's chunk hashes into `hashes` if given.
+pub(crate) fn step(
+    model: &Model,
+    stages: &mut Stages,
+    dt: f64,
+    y: &mut State,
+    partials: &mut Partials,
+    exec: &Exec,
+    hashes: Option<&mut [u64]>,
+) {
+    let hash = hashes.is_some();
     let (half, h6) = (0.5 * dt, dt / 6.0);
     let (chunk, unit) = (model.chunk(), exec.unit());
     let n = y.n();
@@ -127,7 +137,7 @@ pub(crate) fn step(model: &Model, stages: &mut Stages, dt: f64, y: &mut State, p
 
     // Pass 3: the four stages of each block, then y ← y + (k1 + 2 k2 + 2 k3 + k4) h/6.
     let stage = &stages.stage;
-    exec.map_chunks(chunk, (&mut y.q, &mut y.p), &mut partials.kinetic, |_, (mut q, mut p)| {
+    exec.map_chunks(chunk, (&mut y.q, &mut y.p), &mut partials.finals, |_, (mut q, mut p)| {
         let (mut block, mut local) = (Block::new(), Local::new());
         let mut kinetic: [KineticLanes; 4] = Default::default();
         for start in (0..q.len()).step_by(BLOCK) {
@@ -147,14 +157,21 @@ pub(crate) fn step(model: &Model, stages: &mut Stages, dt: f64, y: &mut State, p
             kinetic[3].add(&block);
             local.finish(unit, part(&mut q, &j), part(&mut p, &j), &block, h6);
         }
-        kinetic.map(|k| k.total())
+        // The chunk is still in cache: hashing it now costs a fraction of a later pass.
+        let h = if hash { chunk_hash(unit, q.as_slices(), p.as_slices()) } else { 0 };
+        (kinetic.map(|k| k.total()), h)
     });
     for s in 0..4 {
         let mut total = 0.0;
-        for k in &partials.kinetic {
+        for (k, _) in &partials.finals {
             total += k[s];
         }
         stages.small[s].dissipated = model.dissipation_rate(total);
+    }
+    if let Some(hashes) = hashes {
+        for (h, (_, x)) in hashes.iter_mut().zip(&partials.finals) {
+            *h = *x;
+        }
     }
 }
 

@@ -195,6 +195,12 @@ impl SlicesMut<'_> {
         self.z[i] = v.z;
     }
 
+    /// The same slices, read-only.
+    #[inline(always)]
+    pub fn as_slices(&self) -> Slices<'_> {
+        Slices { x: self.x, y: self.y, z: self.z }
+    }
+
     /// The same slices cut to `n` vectors (so that indexing below `n` needs no bounds check).
     #[inline(always)]
     pub fn truncate(self, n: usize) -> Self {

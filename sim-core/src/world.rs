@@ -69,6 +69,8 @@ pub struct World {
     held: Vec3,
     rk4: Rk4,
     exec: Exec,
+    /// The chunk hashes the last step left in `rk4` describe `state`.
+    hashes_current: bool,
 }
 
 impl World {
@@ -95,7 +97,7 @@ impl World {
         if let Some(unit) = config.vector_unit {
             exec = exec.with_unit(unit)?;
         }
-        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec })
+        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec, hashes_current: false })
     }
 
     /// Advances one step. Cannot fail: non-finite values or drift show up in the diagnostics.
@@ -110,6 +112,8 @@ impl World {
         };
         // One entry into the thread pool per step; the stages' chunk loops run inside it.
         exec.install(model.n(), model.chunk(), || rk4.step(model, input, t, dt, state, exec));
+        // Projection moves the agents after the pass that hashed them.
+        self.hashes_current = !self.config.projection;
         if self.config.projection {
             self.state.project();
         }
@@ -182,6 +186,7 @@ impl World {
         self.state = state;
         self.step = step;
         self.held = held;
+        self.hashes_current = false;
         Ok(())
     }
 
@@ -199,7 +204,23 @@ impl World {
     }
 
     /// FNV-1a over the exact bits of the motion (target, agents), a determinism fingerprint.
+    ///
+    /// After [`World::hash_every_step`] the step has computed it already, while the agents were
+    /// in cache (the same value).
     pub fn state_hash(&self) -> u64 {
-        crate::diagnostics::state_hash(&self.state, &self.exec)
+        match self.rk4.chunk_hashes() {
+            Some(chunks) if self.hashes_current => {
+                crate::diagnostics::state_hash_of_chunks(self.exec.unit(), &self.state, chunks)
+            }
+            _ => crate::diagnostics::state_hash(&self.state, &self.exec),
+        }
+    }
+
+    /// Computes the agents' part of [`World::state_hash`] inside every step, in its last pass
+    /// over the agents (for callers that hash every step, like the server's journal). Only the
+    /// O(N) paths do so; elsewhere the hash is computed when asked, as without it.
+    pub fn hash_every_step(&mut self, on: bool) {
+        self.rk4.set_hashing(&self.model, on);
+        self.hashes_current = false;
     }
 }

@@ -111,6 +111,37 @@ fn the_streaming_schedule_is_refused_where_agents_couple_otherwise() {
 }
 
 #[test]
+fn the_hash_computed_inside_the_step_is_the_state_hash() {
+    for (overrides, schedule, threads) in [
+        (vec!["random.n=3000"], Schedule::Stages, 1),
+        (vec!["random.n=3000"], Schedule::Stages, 2),
+        (vec!["random.n=2500", "law=paper"], Schedule::Streaming, 2),
+        (vec!["random.n=2500", "projection=true"], Schedule::Streaming, 1),
+        (vec!["random.n=300", "kernel=cucker-smale"], Schedule::Stages, 2),
+        (vec!["random.n=3000", "model=flat", "law=target"], Schedule::Stages, 3),
+    ] {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+        sc.step.threads = threads;
+        sc.step.schedule = schedule;
+        let mut world = sc.world().unwrap();
+        world.hash_every_step(true);
+        let exec = sim_core::parallel::Exec::serial();
+        for step in 0..5 {
+            let fresh = sim_core::diagnostics::state_hash(world.state(), &exec);
+            assert_eq!(world.state_hash(), fresh, "{overrides:?} {schedule:?} {threads} threads, step {step}");
+            world.step();
+        }
+        // A restored state is hashed afresh, not from the last step's chunks.
+        let state = world.state().clone();
+        let mut moved = state.clone();
+        moved.q.set(0, moved.q.get(0) * 2.0);
+        world.restore(moved.clone(), 7, sim_core::Vec3::zeros()).unwrap();
+        assert_eq!(world.state_hash(), sim_core::diagnostics::state_hash(&moved, &exec), "{overrides:?}: restored");
+    }
+}
+
+#[test]
 fn the_state_hash_sees_a_single_bit() {
     let (h, mut state) = run(&["random.n=3000"], 2, 1);
     let exec = sim_core::parallel::Exec::with_threads(2).unwrap();

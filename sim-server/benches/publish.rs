@@ -90,6 +90,9 @@ fn server_step(c: &mut Criterion) {
     for threads in [1, 2] {
         let mut w = world(n, threads);
         g.bench_with_input(BenchmarkId::new(format!("step_{threads}t"), n), &n, |b, _| b.iter(|| w.step()));
+        // As the server runs it: the hash computed inside the step, then the snapshot.
+        let mut w = world(n, threads);
+        w.hash_every_step(true);
         g.bench_with_input(BenchmarkId::new(format!("step_hash_publish_{threads}t"), n), &n, |b, _| {
             b.iter(|| {
                 w.step();

@@ -90,7 +90,7 @@ impl Session {
             }
             ControlKind::Reset => {
                 self.drop_pending(ports);
-                self.world = self.sc.world()?;
+                self.world = super::served_world(&self.sc)?;
                 self.epoch += 1;
                 self.finished = false;
                 self.reanchor();

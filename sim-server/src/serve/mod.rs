@@ -440,7 +440,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     if stale > 0 {
         info!("removed the resources of {stale} dead node(s) in this prefix");
     }
-    let world = sc.world()?;
+    let world = served_world(&sc)?;
     let ports = Ports::open(&instance, world.model().n())?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -581,4 +581,11 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         Exit::Aborted(_) => ExitCode::from(3),
         _ => ExitCode::SUCCESS,
     })
+}
+
+/// The scenario's world, hashing inside every step: the server hashes every state it publishes.
+fn served_world(sc: &sim_core::Scenario) -> anyhow::Result<sim_core::World> {
+    let mut world = sc.world()?;
+    world.hash_every_step(true);
+    Ok(world)
 }
