@@ -256,7 +256,8 @@ fn pass(
             let (i, j) = (base + start, start..start + len);
             let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
             let yp = yp.range(i..i + len);
-            let (nq, np, aq, ap) = (part(&mut nq, &j), part(&mut np, &j), part(&mut aq, &j), part(&mut ap, &j));
+            let (nq, np, aq, ap) =
+                (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
             let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
             for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
                 stage_update(vector_unit, n, a, y, d, h, first);
@@ -289,12 +290,13 @@ fn finish(
     let (chunk, vector_unit, hash) = (model.chunk(), exec.unit(), hashes.on);
     let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
     let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
-    let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ((SlicesMut<'_>, SlicesMut<'_>), _)| {
+    let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {
         let base = c * chunk;
         let kinetic = model.for_blocks(&stage, input, base..base + yq.len(), unit, vector_unit, |start, block, len| {
             let (i, j) = (base + start, start..start + len);
             let dq = input.p.slices().range(i..i + len);
-            let (yq, yp, aq, ap) = (part(&mut yq, &j), part(&mut yp, &j), part(&mut aq, &j), part(&mut ap, &j));
+            let (yq, yp, aq, ap) =
+                (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
             let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
             for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
                 final_update(vector_unit, y, a, d, h6);
@@ -324,11 +326,8 @@ fn finish(
     model.small_derivative(input, &stage, kinetic)
 }
 
-/// The components of agents `j` of a chunk.
-#[inline(always)]
-fn part<'a>(s: &'a mut SlicesMut<'_>, j: &std::ops::Range<usize>) -> [&'a mut [f64]; 3] {
-    [&mut s.x[j.clone()], &mut s.y[j.clone()], &mut s.z[j.clone()]]
-}
+/// A chunk of the last pass: the state's q and p, the accumulators' q and p.
+type ChunkParts<'a> = ((SlicesMut<'a>, SlicesMut<'a>), (SlicesMut<'a>, SlicesMut<'a>));
 
 /// The three components of four arrays, component by component.
 #[inline(always)]

@@ -18,7 +18,7 @@ use crate::integrator::{final_update, stage_update};
 use crate::model::{Block, KineticLanes, Model, Small, Stage, BLOCK};
 use crate::parallel::{n_chunks, Exec};
 use crate::state::State;
-use crate::vectors::{Slices, SlicesMut};
+use crate::vectors::Slices;
 
 /// The per-chunk partials of the streaming step.
 #[derive(Debug, Clone, Default)]
@@ -99,7 +99,8 @@ pub(crate) fn step(
             let (q, p) =
                 (yq.range(start..(start + BLOCK).min(range.end)), yp.range(start..(start + BLOCK).min(range.end)));
             model.local_block(s1, q, p, unit, &mut block);
-            for (c, (q, (p, a))) in components(q).into_iter().zip(components(p).into_iter().zip(block.a())).enumerate()
+            for (c, (q, (p, a))) in
+                q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
             {
                 for j in 0..q.len() {
                     let p2 = p[j] + a[j] * half;
@@ -123,7 +124,8 @@ pub(crate) fn step(
             model.local_block(s1, q, p, unit, &mut block);
             local.first_stage(unit, q, p, &block, half);
             model.local_block(s2, local.q(len), local.p(len), unit, &mut block);
-            for (c, (q, (p, a))) in components(q).into_iter().zip(components(p).into_iter().zip(block.a())).enumerate()
+            for (c, (q, (p, a))) in
+                q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
             {
                 for j in 0..len {
                     let p3 = p[j] + a[j] * half;
@@ -143,7 +145,7 @@ pub(crate) fn step(
         for start in (0..q.len()).step_by(BLOCK) {
             let j = start..(start + BLOCK).min(q.len());
             let len = j.len();
-            let (bq, bp) = (slices(&q, &j), slices(&p, &j));
+            let (bq, bp) = (q.range(j.clone()), p.range(j.clone()));
             model.local_block(&stage[0], bq, bp, unit, &mut block);
             kinetic[0].add(&block);
             local.first_stage(unit, bq, bp, &block, half);
@@ -155,7 +157,7 @@ pub(crate) fn step(
             local.next_stage(unit, bq, bp, &block, dt);
             model.local_block(&stage[3], local.q(len), local.p(len), unit, &mut block);
             kinetic[3].add(&block);
-            local.finish(unit, part(&mut q, &j), part(&mut p, &j), &block, h6);
+            local.finish(unit, q.range_mut(j.clone()), p.range_mut(j), &block, h6);
         }
         // The chunk is still in cache: hashing it now costs a fraction of a later pass.
         let h = if hash { chunk_hash(unit, q.as_slices(), p.as_slices()) } else { 0 };
@@ -182,18 +184,6 @@ fn combine(sums: impl Iterator<Item = Vec3>) -> Vec3 {
         total += s;
     }
     total
-}
-
-fn components(s: Slices<'_>) -> [&[f64]; 3] {
-    [s.x, s.y, s.z]
-}
-
-fn slices<'a>(s: &'a SlicesMut<'_>, j: &std::ops::Range<usize>) -> Slices<'a> {
-    Slices { x: &s.x[j.clone()], y: &s.y[j.clone()], z: &s.z[j.clone()] }
-}
-
-fn part<'a>(s: &'a mut SlicesMut<'_>, j: &std::ops::Range<usize>) -> [&'a mut [f64]; 3] {
-    [&mut s.x[j.clone()], &mut s.y[j.clone()], &mut s.z[j.clone()]]
 }
 
 impl Local {
@@ -229,11 +219,11 @@ impl Local {
         // holds the current stage.
         for c in 0..3 {
             let (y, d): (&[f64], &[f64]) =
-                if first { (components(q)[c], components(p)[c]) } else { (components(q)[c], &lp[c][..len]) };
+                if first { (q.components()[c], p.components()[c]) } else { (q.components()[c], &lp[c][..len]) };
             stage_update(unit, &mut lq[c][..len], &mut acc_q[c][..len], y, d, h, first);
         }
         for (c, a) in a.a().into_iter().enumerate() {
-            stage_update(unit, &mut lp[c][..len], &mut acc_p[c][..len], components(p)[c], a, h, first);
+            stage_update(unit, &mut lp[c][..len], &mut acc_p[c][..len], p.components()[c], a, h, first);
         }
     }
 

@@ -167,9 +167,27 @@ impl<'a> Slices<'a> {
     pub fn get(&self, i: usize) -> Vec3 {
         Vec3::new(self.x[i], self.y[i], self.z[i])
     }
+
+    /// The component slices `[x, y, z]`.
+    #[inline(always)]
+    pub fn components(&self) -> [&'a [f64]; 3] {
+        [self.x, self.y, self.z]
+    }
 }
 
 impl SlicesMut<'_> {
+    /// The vectors of `range`, read-only.
+    #[inline(always)]
+    pub fn range(&self, range: std::ops::Range<usize>) -> Slices<'_> {
+        Slices { x: &self.x[range.clone()], y: &self.y[range.clone()], z: &self.z[range] }
+    }
+
+    /// The component slices `[x, y, z]` of the vectors of `range`, mutable.
+    #[inline(always)]
+    pub fn range_mut(&mut self, range: std::ops::Range<usize>) -> [&mut [f64]; 3] {
+        [&mut self.x[range.clone()], &mut self.y[range.clone()], &mut self.z[range]]
+    }
+
     /// The number of vectors.
     #[inline(always)]
     pub fn len(&self) -> usize {
