@@ -207,8 +207,15 @@ fn a_killed_server_is_reported_by_its_clients_and_restarts_in_the_same_prefix() 
         &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"],
     );
     let drive = g.spawn("drive", "sim-drive", &["--lockstep", "--timeout", "2"]);
-    let monitor = g.spawn("monitor", "sim-monitor", &["--timeout", "2"]);
+    let monitor = g.spawn("monitor", "sim-monitor", &["--timeout", "2", "--print-every", "0.05"]);
     wait_status(&g, "driven steps", |s| s.step > 100);
+    // Kill only once the monitor receives snapshots (its live line): killed during its connect,
+    // it would rightly report the connect's unanswered request instead.
+    let start = Instant::now();
+    while std::fs::read_to_string(g.dir.path("monitor.stdout")).map_or(true, |s| s.is_empty()) {
+        assert!(start.elapsed() < WATCHDOG, "watchdog: the monitor's first live line");
+        std::thread::sleep(Duration::from_millis(10));
+    }
     g.children[server].signal(9);
     g.children[server].wait(WATCHDOG);
     for (i, name) in [(drive, "drive"), (monitor, "monitor")] {
