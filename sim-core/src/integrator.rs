@@ -258,7 +258,7 @@ fn pass(
             let yp = yp.range(i..i + len);
             let (nq, np, aq, ap) =
                 (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-            let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
+            let dp = block.a();
             for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
                 stage_update(vector_unit, n, a, y, d, h, first);
             }
@@ -297,7 +297,7 @@ fn finish(
             let dq = input.p.slices().range(i..i + len);
             let (yq, yp, aq, ap) =
                 (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-            let dp = [&block.ax[..len], &block.ay[..len], &block.az[..len]];
+            let dp = block.a();
             for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
                 final_update(vector_unit, y, a, d, h6);
             }

@@ -213,9 +213,6 @@ pub(crate) struct Stage {
     f: Frame,
     target_accel: Vec3,
     sphere: bool,
-    /// Every agent's acceleration depends only on its own (q, p) and on `f` (the mean field
-    /// without flocking on the sphere): the agent loop is then branch-free and vectorises.
-    local_sphere: bool,
 }
 
 impl Stage {
@@ -266,9 +263,9 @@ impl KineticLanes {
 /// The accelerations and kinetic terms of up to [`BLOCK`] consecutive agents: the stage's
 /// derivative, short-lived and small enough to stay in L1.
 pub(crate) struct Block {
-    pub(crate) ax: [f64; BLOCK],
-    pub(crate) ay: [f64; BLOCK],
-    pub(crate) az: [f64; BLOCK],
+    ax: [f64; BLOCK],
+    ay: [f64; BLOCK],
+    az: [f64; BLOCK],
     e: [f64; BLOCK],
     /// The number of agents in it.
     len: usize,
@@ -475,12 +472,7 @@ impl Model {
             (*u, Vec3::zeros(), Vec3::zeros())
         };
         let (mean, mean_p) = (Vec3::zeros(), Vec3::zeros());
-        Stage {
-            f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u, frame: y.frame },
-            target_accel: ag,
-            sphere,
-            local_sphere: self.is_local_sphere(),
-        }
+        Stage { f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u, frame: y.frame }, target_accel: ag, sphere }
     }
 
     /// The accelerations of one block of agents at positions `q` and velocities `p` on a
@@ -495,7 +487,7 @@ impl Model {
         vector_unit: VectorUnit,
         out: &mut Block,
     ) {
-        debug_assert!(stage.local_sphere);
+        debug_assert!(self.is_local_sphere());
         const NONE: u8 = ControlLaw::None.code();
         const PAPER: u8 = ControlLaw::Paper.code();
         const EXACT: u8 = ControlLaw::Exact.code();
@@ -530,7 +522,8 @@ impl Model {
         for start in range.clone().step_by(BLOCK) {
             let end = (start + BLOCK).min(range.end);
             let len = end - start;
-            if stage.local_sphere {
+            // Each agent depends only on itself and `stage.f`: one branch-free, vectorised loop.
+            if self.is_local_sphere() {
                 let (q, p) = (y.q.slices().range(start..end), y.p.slices().range(start..end));
                 self.local_block(stage, q, p, vector_unit, &mut block);
             } else {
@@ -767,11 +760,11 @@ fn chunked_sum(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec
         }
         Vec3::new(x, y, z)
     });
-    combine_chunk_sums(sums)
+    combine_chunk_sums(&*sums)
 }
 
 /// Chunk sums combined in chunk order.
-pub(crate) fn combine_chunk_sums(sums: &[Vec3]) -> Vec3 {
+pub(crate) fn combine_chunk_sums<'a>(sums: impl IntoIterator<Item = &'a Vec3>) -> Vec3 {
     let mut total = Vec3::zeros();
     for s in sums {
         total += s;

@@ -15,7 +15,7 @@
 use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
 use crate::integrator::{final_update, stage_update};
-use crate::model::{Block, KineticLanes, Model, Small, Stage, BLOCK};
+use crate::model::{combine_chunk_sums, Block, KineticLanes, Model, Small, Stage, BLOCK};
 use crate::parallel::{n_chunks, Exec};
 use crate::state::State;
 use crate::vectors::Slices;
@@ -86,7 +86,7 @@ pub(crate) fn step(
         sums
     });
     for s in 0..2 {
-        let sum = combine(partials.sums.iter().map(|x| x[s]));
+        let sum = combine_chunk_sums(partials.sums.iter().map(|x| &x[s]));
         stages.stage[s].set_mean_of_sum(model, sum);
     }
 
@@ -96,8 +96,8 @@ pub(crate) fn step(
         let mut block = Block::new();
         let mut sum = [0.0; 3];
         for start in range.clone().step_by(BLOCK) {
-            let (q, p) =
-                (yq.range(start..(start + BLOCK).min(range.end)), yp.range(start..(start + BLOCK).min(range.end)));
+            let block_range = start..(start + BLOCK).min(range.end);
+            let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
             model.local_block(s1, q, p, unit, &mut block);
             for (c, (q, (p, a))) in
                 q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
@@ -110,7 +110,7 @@ pub(crate) fn step(
         }
         Vec3::from(sum)
     });
-    stages.stage[2].set_mean_of_sum(model, combine(partials.sum.iter().copied()));
+    stages.stage[2].set_mean_of_sum(model, combine_chunk_sums(&partials.sum));
 
     // Pass 2: q̄_4 = mean(q + p_3 h), p_3 = p + a_2 h/2.
     let [s1, s2, ..] = &stages.stage;
@@ -118,8 +118,8 @@ pub(crate) fn step(
         let (mut block, mut local) = (Block::new(), Local::new());
         let mut sum = [0.0; 3];
         for start in range.clone().step_by(BLOCK) {
-            let (q, p) =
-                (yq.range(start..(start + BLOCK).min(range.end)), yp.range(start..(start + BLOCK).min(range.end)));
+            let block_range = start..(start + BLOCK).min(range.end);
+            let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
             let len = q.len();
             model.local_block(s1, q, p, unit, &mut block);
             local.first_stage(unit, q, p, &block, half);
@@ -135,7 +135,7 @@ pub(crate) fn step(
         }
         Vec3::from(sum)
     });
-    stages.stage[3].set_mean_of_sum(model, combine(partials.sum.iter().copied()));
+    stages.stage[3].set_mean_of_sum(model, combine_chunk_sums(&partials.sum));
 
     // Pass 3: the four stages of each block, then y ← y + (k1 + 2 k2 + 2 k3 + k4) h/6.
     let stage = &stages.stage;
@@ -175,15 +175,6 @@ pub(crate) fn step(
             *h = *x;
         }
     }
-}
-
-/// Chunk sums combined in chunk order.
-fn combine(sums: impl Iterator<Item = Vec3>) -> Vec3 {
-    let mut total = Vec3::zeros();
-    for s in sums {
-        total += s;
-    }
-    total
 }
 
 impl Local {

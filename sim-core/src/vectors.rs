@@ -56,15 +56,13 @@ impl Vectors {
     /// Vector `i`.
     #[inline(always)]
     pub fn get(&self, i: usize) -> Vec3 {
-        Vec3::new(self.x[i], self.y[i], self.z[i])
+        self.slices().get(i)
     }
 
     /// Sets vector `i`.
     #[inline(always)]
     pub fn set(&mut self, i: usize, v: Vec3) {
-        self.x[i] = v.x;
-        self.y[i] = v.y;
-        self.z[i] = v.z;
+        self.slices_mut().set(i, v);
     }
 
     /// Swaps vectors `i` and `j`.
