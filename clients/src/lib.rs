@@ -22,13 +22,18 @@
 
 use sim_protocol::iceoryx2::port::client::Client as RrClient;
 use sim_protocol::iceoryx2::port::listener::Listener;
+use sim_protocol::iceoryx2::port::listener::ListenerCreateError;
 use sim_protocol::iceoryx2::port::notifier::Notifier;
+use sim_protocol::iceoryx2::port::notifier::NotifierCreateError;
 use sim_protocol::iceoryx2::port::publisher::Publisher;
+use sim_protocol::iceoryx2::port::publisher::PublisherCreateError;
 use sim_protocol::iceoryx2::port::subscriber::Subscriber;
+use sim_protocol::iceoryx2::port::subscriber::SubscriberCreateError;
 use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::iceoryx2::service::port_factory::client::ClientCreateError;
 use sim_protocol::{
-    AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance, Side,
-    SnapshotHeader, TargetCommand,
+    AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance,
+    OpenFailure, RunInfo, RunStatus, Side, SnapshotHeader, TargetCommand,
 };
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -77,6 +82,17 @@ pub enum ClientError {
         /// The server's reason.
         message: String,
     },
+    /// The server is running but admits no more clients of this kind.
+    #[error(
+        "the server is running but already has {limit}: restart it with a larger --max-subscribers (or stop a client)"
+    )]
+    Full {
+        /// The limit that was hit (`its 8 snapshot subscribers`, …).
+        limit: String,
+    },
+    /// The server's run information describes a model this build cannot rebuild.
+    #[error("the server's run information is not understood: {0}")]
+    BadInfo(String),
     /// An iceoryx2 failure.
     #[error("iceoryx2: {0}")]
     Ipc(String),
@@ -114,23 +130,85 @@ struct Ports {
     wake: Notifier<ipc::Service>,
 }
 
+/// Why the ports could not be opened.
+enum OpenError {
+    /// A service does not exist (yet): the server is not there.
+    Absent,
+    /// Any other failure, final.
+    Final(ClientError),
+}
+
+impl From<ClientError> for OpenError {
+    fn from(e: ClientError) -> Self {
+        OpenError::Final(e)
+    }
+}
+
+fn full(what: &'static str, max: usize) -> ClientError {
+    ClientError::Full { limit: format!("its {max} {what}") }
+}
+
 impl Ports {
-    /// Opens every service; fails while the server has not created them.
-    fn open(node: &Node<ipc::Service>, inst: &Instance) -> Result<Self, ClientError> {
-        let e = |e: Box<dyn std::error::Error + Send + Sync>| ClientError::Ipc(e.to_string());
-        let control = sim_protocol::control_service(node, inst, Side::Client).map_err(e)?;
-        let snapshots = sim_protocol::snapshot_service(node, inst, Side::Client).map_err(e)?;
-        let snapshot_event = sim_protocol::event_service(node, inst, "snapshot", Side::Client).map_err(e)?;
-        let commands = sim_protocol::command_service(node, inst, Side::Client).map_err(e)?;
-        let acks = sim_protocol::ack_service(node, inst, Side::Client).map_err(e)?;
-        let wake = sim_protocol::event_service(node, inst, "wake", Side::Client).map_err(e)?;
+    /// Opens every service; [`OpenError::Absent`] while the server has not created them.
+    fn open(node: &Node<ipc::Service>, inst: &Instance) -> Result<Self, OpenError> {
+        let failed = |what: &'static str| {
+            move |e: sim_protocol::ServiceError| {
+                match sim_protocol::open_failure(&e) {
+                OpenFailure::Absent => OpenError::Absent,
+                OpenFailure::TooManyNodes => {
+                    OpenError::Final(ClientError::Full { limit: format!("as many processes as its {what} service admits") })
+                }
+                OpenFailure::Unusable => OpenError::Final(ClientError::Ipc(format!(
+                    "the {what} service exists but cannot be opened ({e}); is the server a build of another protocol version?"
+                ))),
+            }
+            }
+        };
+        let control = sim_protocol::control_service(node, inst, Side::Client).map_err(failed("control"))?;
+        let snapshots = sim_protocol::snapshot_service(node, inst, Side::Client).map_err(failed("snapshot"))?;
+        let snapshot_event =
+            sim_protocol::event_service(node, inst, "snapshot", Side::Client).map_err(failed("snapshot event"))?;
+        let commands = sim_protocol::command_service(node, inst, Side::Client).map_err(failed("command"))?;
+        let acks = sim_protocol::ack_service(node, inst, Side::Client).map_err(failed("ack"))?;
+        let wake = sim_protocol::event_service(node, inst, "wake", Side::Client).map_err(failed("wake event"))?;
+        // A full service is not a missing server: say which limit was hit.
         Ok(Ports {
-            snapshots: snapshots.subscriber_builder().create().map_err(ipc("snapshot subscriber"))?,
-            snapshot_event: snapshot_event.listener_builder().create().map_err(ipc("snapshot listener"))?,
-            commands: commands.publisher_builder().create().map_err(ipc("command publisher"))?,
-            acks: acks.subscriber_builder().create().map_err(ipc("ack subscriber"))?,
-            control: control.client_builder().create().map_err(ipc("control client"))?,
-            wake: wake.notifier_builder().create().map_err(ipc("wake notifier"))?,
+            snapshots: snapshots.subscriber_builder().create().map_err(|e| match e {
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                    full("snapshot subscribers", snapshots.static_config().max_subscribers())
+                }
+                e => ipc("snapshot subscriber")(e),
+            })?,
+            snapshot_event: snapshot_event.listener_builder().create().map_err(|e| match e {
+                ListenerCreateError::ExceedsMaxSupportedListeners => {
+                    full("snapshot listeners", snapshot_event.static_config().max_listeners())
+                }
+                e => ipc("snapshot listener")(e),
+            })?,
+            commands: commands.publisher_builder().create().map_err(|e| match e {
+                PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                    full("command publishers", commands.static_config().max_publishers())
+                }
+                e => ipc("command publisher")(e),
+            })?,
+            acks: acks.subscriber_builder().create().map_err(|e| match e {
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                    full("ack subscribers", acks.static_config().max_subscribers())
+                }
+                e => ipc("ack subscriber")(e),
+            })?,
+            control: control.client_builder().create().map_err(|e| match e {
+                ClientCreateError::ExceedsMaxSupportedClients => {
+                    full("control clients", control.static_config().max_clients())
+                }
+                e => ipc("control client")(e),
+            })?,
+            wake: wake.notifier_builder().create().map_err(|e| match e {
+                NotifierCreateError::ExceedsMaxSupportedNotifiers => {
+                    full("wake notifiers", wake.static_config().max_notifiers())
+                }
+                e => ipc("wake notifier")(e),
+            })?,
         })
     }
 }
@@ -142,7 +220,7 @@ pub struct Connection {
     node: Node<ipc::Service>,
     client_id: u64,
     seq: u64,
-    info: ControlResponse,
+    info: RunInfo,
     /// (epoch, step) of the last snapshot returned.
     last: Option<(u64, u64)>,
     missed: u64,
@@ -164,8 +242,9 @@ impl Connection {
         let ports = loop {
             match Ports::open(&node, &inst) {
                 Ok(ports) => break ports,
-                Err(_) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
-                Err(_) => {
+                Err(OpenError::Final(e)) => return Err(e),
+                Err(OpenError::Absent) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
+                Err(OpenError::Absent) => {
                     return Err(ClientError::NotFound {
                         instance: instance.to_string(),
                         prefix: prefix.unwrap_or("iox2_").to_string(),
@@ -174,8 +253,7 @@ impl Connection {
                 }
             }
         };
-        let mut c =
-            Connection { ports, node, client_id, seq: 0, info: ControlResponse::default(), last: None, missed: 0 };
+        let mut c = Connection { ports, node, client_id, seq: 0, info: RunInfo::default(), last: None, missed: 0 };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
         if info.protocol_hash != sim_protocol::protocol_hash() || info.schema != sim_protocol::SCHEMA_VERSION {
@@ -186,18 +264,26 @@ impl Connection {
                 client_schema: sim_protocol::SCHEMA_VERSION,
             });
         }
-        c.info = info;
+        c.info = info.info;
         if client_id != 0 {
-            let mut req = ControlRequest::new(ControlKind::Register);
-            req.client_id = client_id;
-            c.control_ok(req, "register")?;
+            c.control_ok(ControlRequest::new(ControlKind::Register).with_client(client_id), "register")?;
         }
         Ok(c)
     }
 
-    /// The server's run information as answered at connect time.
-    pub fn info(&self) -> &ControlResponse {
+    /// The server's run information (it changes only with a restart of the server).
+    pub fn info(&self) -> &RunInfo {
         &self.info
+    }
+
+    /// The server's status now.
+    pub fn status(&mut self) -> Result<RunStatus, ClientError> {
+        Ok(self.control_ok(ControlRequest::new(ControlKind::Status), "status")?.status)
+    }
+
+    /// Whether the target is driven by commands (`--target-control external`).
+    pub fn external_target(&self) -> bool {
+        self.info.target_law == sim_protocol::TargetLawKind::External as u32
     }
 
     /// This client's id.
@@ -243,28 +329,27 @@ impl Connection {
 
     /// A control request by kind with an argument.
     pub fn simple(&mut self, kind: ControlKind, arg: u64) -> Result<ControlResponse, ClientError> {
-        self.control_ok(ControlRequest::new(kind).with_arg(arg), &format!("{kind:?}"))
+        self.control_ok(ControlRequest::new(kind).with_arg(arg), kind.name())
     }
 
     /// A control request by kind with a text argument (a path or a pace).
     pub fn with_text(&mut self, kind: ControlKind, text: &str) -> Result<ControlResponse, ClientError> {
         let req = ControlRequest::new(kind).with_text(text).map_err(|e| ClientError::Invalid(e.to_string()))?;
-        self.control_ok(req, &format!("{kind:?} {text}"))
+        self.control_ok(req, &format!("{kind} {text}"))
     }
 
     /// Joins lockstep: the server then waits for this client's command (or "done") every step.
     pub fn join(&mut self, deadline: Duration, policy: Policy) -> Result<ControlResponse, ClientError> {
-        let mut req = ControlRequest::new(ControlKind::Join).with_arg(deadline.as_millis().max(1) as u64);
-        req.client_id = self.client_id;
+        let mut req = ControlRequest::new(ControlKind::Join)
+            .with_arg(deadline.as_millis().max(1) as u64)
+            .with_client(self.client_id);
         req.policy = policy as u32;
         self.control_ok(req, "join")
     }
 
     /// Leaves lockstep.
     pub fn leave(&mut self) -> Result<ControlResponse, ClientError> {
-        let mut req = ControlRequest::new(ControlKind::Leave);
-        req.client_id = self.client_id;
-        self.control_ok(req, "leave")
+        self.control_ok(ControlRequest::new(ControlKind::Leave).with_client(self.client_id), "leave")
     }
 
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned.
@@ -385,7 +470,7 @@ pub fn exit_with(program: &str, result: anyhow::Result<std::process::ExitCode>) 
 
 /// The status of an ack as an enum (unknown values as `None`).
 pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
-    AckStatus::from_u32(ack.status)
+    AckStatus::try_from(ack.status).ok()
 }
 
 impl Snapshot {
@@ -411,28 +496,41 @@ impl Snapshot {
     }
 }
 
-/// The server's model parameters as a [`sim_core::ModelSpec`] (for diagnostics and predictions;
-/// the cooperation is reported as the mean field, the target law as periodic with the server's a).
-pub fn model_spec(info: &ControlResponse) -> sim_core::ModelSpec {
-    use sim_core::{ControlLaw, Cooperation, Geometry, TargetLaw};
-    let p = info.params;
-    sim_core::ModelSpec {
-        geometry: if info.model == sim_protocol::MODEL_FLAT { Geometry::Flat } else { Geometry::Sphere },
-        n: info.n as usize,
-        sigma: p[0],
-        cooperation: Cooperation::MeanField,
-        c_q: p[1],
-        c_p: p[2],
-        psi: p[3],
-        k0: p[4],
-        law: match info.law {
-            sim_protocol::LAW_PAPER => ControlLaw::Paper,
-            sim_protocol::LAW_EXACT => ControlLaw::Exact,
-            sim_protocol::LAW_TARGET => ControlLaw::MatchTarget,
-            _ => ControlLaw::None,
+/// The server's model, rebuilt exactly from its run information (for diagnostics and the
+/// theory's predictions).
+pub fn model_spec(info: &RunInfo) -> Result<sim_core::ModelSpec, ClientError> {
+    use sim_core::{ControlLaw, Cooperation, Geometry, Kernel, TargetLaw, Vec3};
+    use sim_protocol::{CooperationKind, LawKind, ModelKind, TargetLawKind};
+    let bad = |e: sim_protocol::UnknownValue| ClientError::BadInfo(e.to_string());
+    let u = info.target_u;
+    Ok(sim_core::ModelSpec {
+        geometry: match ModelKind::try_from(info.model).map_err(bad)? {
+            ModelKind::Sphere => Geometry::Sphere,
+            ModelKind::Flat => Geometry::Flat,
         },
-        target_law: TargetLaw::Periodic { a: p[5] },
-    }
+        n: usize::try_from(info.n).map_err(|_| ClientError::BadInfo(format!("N = {} does not fit", info.n)))?,
+        sigma: info.sigma,
+        cooperation: match CooperationKind::try_from(info.cooperation).map_err(bad)? {
+            CooperationKind::MeanField => Cooperation::MeanField,
+            CooperationKind::Constant => Cooperation::Pairwise(Kernel::Constant),
+            CooperationKind::CuckerSmale => Cooperation::Pairwise(Kernel::CuckerSmale { beta: info.beta }),
+        },
+        c_q: info.c_q,
+        c_p: info.c_p,
+        psi: info.psi,
+        k0: info.k0,
+        law: match LawKind::try_from(info.law).map_err(bad)? {
+            LawKind::None => ControlLaw::None,
+            LawKind::Paper => ControlLaw::Paper,
+            LawKind::Exact => ControlLaw::Exact,
+            LawKind::Target => ControlLaw::MatchTarget,
+        },
+        target_law: match TargetLawKind::try_from(info.target_law).map_err(bad)? {
+            TargetLawKind::Periodic => TargetLaw::Periodic { a: info.target_a },
+            TargetLawKind::Constant => TargetLaw::Constant(Vec3::new(u[0], u[1], u[2])),
+            TargetLawKind::External => TargetLaw::External,
+        },
+    })
 }
 
 /// The flags every client binary takes to find its server.

@@ -30,14 +30,16 @@ fn ports(n: usize) -> Ports {
     set_log_level(LogLevel::Error);
     let instance = Instance::new(&format!("bench{n}"), Some(&format!("bench_{}_", std::process::id()))).unwrap();
     let node = instance.node("bench").unwrap();
-    let service = sim_protocol::snapshot_service(&node, &instance, Side::Server).unwrap();
+    let service =
+        sim_protocol::snapshot_service(&node, &instance, Side::Server(sim_protocol::Limits::default())).unwrap();
     let publisher = service.publisher_builder().initial_max_slice_len(n).max_loaned_samples(1).create().unwrap();
     let subscriber = service.subscriber_builder().create().unwrap();
-    let notifier = sim_protocol::event_service(&node, &instance, "snapshot", Side::Server)
-        .unwrap()
-        .notifier_builder()
-        .create()
-        .unwrap();
+    let notifier =
+        sim_protocol::event_service(&node, &instance, "snapshot", Side::Server(sim_protocol::Limits::default()))
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
     Ports { publisher, subscriber, notifier, _node: node }
 }
 

@@ -81,6 +81,24 @@ pub enum Entry {
     Hash { step: u64, hash: u64 },
 }
 
+impl std::fmt::Display for Entry {
+    /// The entry as its journal line (what [`Journal::parse`] reads back).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Entry::Init { step } => write!(f, "init {step}"),
+            Entry::InitFile { step, path, hash } => write!(f, "init-file {step} {} {hash:016x}", path.display()),
+            Entry::Input { step, client, seq, u } => {
+                write!(f, "input {step} {client} {seq} {} {} {}", bits(u[0]), bits(u[1]), bits(u[2]))
+            }
+            Entry::Reset { step } => write!(f, "reset {step}"),
+            Entry::Restore { step, path, new_step, hash } => {
+                write!(f, "restore {step} {} {new_step} {hash:016x}", path.display())
+            }
+            Entry::Hash { step, hash } => write!(f, "hash {step} {hash:016x}"),
+        }
+    }
+}
+
 /// A parsed journal.
 #[derive(Debug, Clone)]
 pub struct Journal {

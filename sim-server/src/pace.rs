@@ -29,11 +29,11 @@ impl Pace {
     }
 
     /// The wire code and factor.
-    pub fn wire(self) -> (u32, f64) {
+    pub fn wire(self) -> (sim_protocol::PaceKind, f64) {
         match self {
-            Pace::Fast => (sim_protocol::PACE_FAST, 1.0),
-            Pace::Realtime(f) => (sim_protocol::PACE_REALTIME, f),
-            Pace::Lockstep => (sim_protocol::PACE_LOCKSTEP, 1.0),
+            Pace::Fast => (sim_protocol::PaceKind::Fast, 1.0),
+            Pace::Realtime(f) => (sim_protocol::PaceKind::Realtime, f),
+            Pace::Lockstep => (sim_protocol::PaceKind::Lockstep, 1.0),
         }
     }
 }

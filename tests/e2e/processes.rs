@@ -1,7 +1,7 @@
 use sim_client::sim_protocol::ControlKind;
 use sim_client::Connection;
 use sim_core::fit_decay_rate;
-use spheretrack_tests::{bin, remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
+use spheretrack_tests::{bin, prefix_files, remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -86,7 +86,7 @@ fn wait_status(g: &Group, what: &str, done: impl Fn(&sim_client::sim_protocol::C
         if done(&s) {
             return;
         }
-        assert!(start.elapsed() < WATCHDOG, "watchdog: {what} (step {})", s.step);
+        assert!(start.elapsed() < WATCHDOG, "watchdog: {what} (step {})", s.status.step);
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -159,7 +159,7 @@ fn practical_rendezvous_driven_externally_stays_below_the_bound() {
 }
 
 #[test]
-fn two_lockstep_runs_across_processes_are_bit_identical_and_replay_verifies() {
+fn two_lockstep_runs_across_processes_are_bit_identical_and_replay_catches_tampering() {
     let hashes =
         |journal: &str| journal.lines().filter(|l| l.starts_with("hash ")).map(String::from).collect::<Vec<_>>();
     let (_, a) = driven_run("determinism_a", "paper-complete-exact", &[], "20");
@@ -167,16 +167,38 @@ fn two_lockstep_runs_across_processes_are_bit_identical_and_replay_verifies() {
     assert_eq!(hashes(&a).len(), 2001);
     assert_eq!(hashes(&a), hashes(&b));
     let dir = TestDir::new("determinism_replay");
-    for (name, journal) in [("a", &a), ("b", &b)] {
+    let replay = |name: &str, journal: &str| {
         let path = dir.path(name);
         std::fs::write(&path, journal).unwrap();
         let out = run_with_watchdog(
             Command::new(bin("sim-server")).args(["replay", "--journal", path.to_str().unwrap(), "--verify"]),
             WATCHDOG,
         );
-        let text = String::from_utf8_lossy(&out.stdout);
-        assert!(out.status.success() && text.starts_with("identical"), "journal {name}: {text}");
+        (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned())
+    };
+    for (name, journal) in [("a", &a), ("b", &b)] {
+        let (ok, text) = replay(name, journal);
+        assert!(ok && text.starts_with("identical: 2001 hashes"), "journal {name}: {text}");
     }
+    // Change the input applied at step 100: the state at step 101 must differ.
+    let tampered: String = a
+        .lines()
+        .map(|l| {
+            if l.starts_with("input 100 ") {
+                let mut f: Vec<String> = l.split(' ').map(str::to_string).collect();
+                // A low mantissa bit of u would vanish below the state's rounding; flip one at ~1e-4.
+                let x = u64::from_str_radix(&f[4], 16).unwrap() ^ (1 << 38);
+                f[4] = format!("{x:016x}");
+                f.join(" ")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(tampered, a, "the run applied an input at step 100");
+    let (ok, text) = replay("tampered", &tampered);
+    assert!(!ok && text.starts_with("differs at step 101"), "--verify must catch the change: {text}");
 }
 
 #[test]
@@ -184,13 +206,13 @@ fn a_killed_monitor_does_not_stop_the_server_and_a_late_monitor_gets_the_newest_
     let mut g = Group::new("latejoin");
     let server = g.server("server", &["--scenario", "paper-practical", "--pace", "realtime:20"]);
     let first = g.spawn("monitor1", "sim-monitor", &["--timeout", "20"]);
-    wait_status(&g, "steps", |s| s.step > 50);
+    wait_status(&g, "steps", |s| s.status.step > 50);
     g.children[first].signal(9);
     g.children[first].wait(WATCHDOG);
     let mut conn = g.connect();
-    let before = conn.simple(ControlKind::Status, 0).unwrap().step;
-    wait_status(&g, "steps after the kill", |s| s.step > before + 50);
-    let paused = conn.simple(ControlKind::Pause, 0).unwrap().step;
+    let before = conn.status().unwrap().step;
+    wait_status(&g, "steps after the kill", |s| s.status.step > before + 50);
+    let paused = conn.simple(ControlKind::Pause, 0).unwrap().status.step;
     drop(conn);
     let late = g.spawn("monitor2", "sim-monitor", &["--until", "0", "--timeout", "20"]);
     g.wait_ok(late);
@@ -208,7 +230,7 @@ fn a_killed_server_is_reported_by_its_clients_and_restarts_in_the_same_prefix() 
     );
     let drive = g.spawn("drive", "sim-drive", &["--lockstep", "--timeout", "2"]);
     let monitor = g.spawn("monitor", "sim-monitor", &["--timeout", "2", "--print-every", "0.05"]);
-    wait_status(&g, "driven steps", |s| s.step > 100);
+    wait_status(&g, "driven steps", |s| s.status.step > 100);
     // Kill only once the monitor receives snapshots (its live line): killed during its connect,
     // it would rightly report the connect's unanswered request instead.
     let start = Instant::now();
@@ -225,8 +247,14 @@ fn a_killed_server_is_reported_by_its_clients_and_restarts_in_the_same_prefix() 
         assert!(err.contains("stopped, stalled or died"), "{name}: {err}");
     }
     let again = g.server("server2", &["--scenario", "paper-complete-exact"]);
-    wait_status(&g, "the restarted server steps", |s| s.step > 0);
+    wait_status(&g, "the restarted server steps", |s| s.status.step > 0);
     g.shutdown(again);
+    for i in [drive, monitor] {
+        g.children[i].wait(WATCHDOG);
+    }
+    // Nothing of the killed server is left once its successor exits cleanly.
+    let left = prefix_files(&g.prefix);
+    assert!(left.iter().all(|p| p.to_string_lossy().ends_with("global_mgmt")), "stale files: {left:?}");
 }
 
 #[test]
@@ -237,10 +265,10 @@ fn a_killed_lockstep_participant_is_evicted_by_policy_and_journaled() {
         &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"],
     );
     let drive = g.spawn("drive", "sim-drive", &["--lockstep", "--deadline-ms", "300", "--policy", "evict"]);
-    wait_status(&g, "driven steps", |s| s.step > 100 && s.participants == 1);
+    wait_status(&g, "driven steps", |s| s.status.step > 100 && s.status.participants == 1);
     g.children[drive].signal(9);
     g.children[drive].wait(WATCHDOG);
-    wait_status(&g, "the eviction", |s| s.participants == 0);
+    wait_status(&g, "the eviction", |s| s.status.participants == 0);
     g.shutdown(server);
     let journal = g.read("server.journal");
     assert!(journal.contains("policy evict") && journal.contains("evicted lockstep client 1"), "{journal}");

@@ -1,5 +1,5 @@
 use sim_client::sim_protocol::{self, AckStatus, ControlKind, ControlRequest, ControlResponse};
-use sim_client::{ack_status, ClientError, Connection, Policy};
+use sim_client::{ack_status, ClientError, Connection};
 use sim_core::{scenario, Scenario, Vec3, World};
 use spheretrack_tests::{bin, prefix_files, remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
 use std::process::Command;
@@ -70,13 +70,15 @@ fn wait_status(conn: &mut Connection, what: &str, done: impl Fn(&ControlResponse
         if done(&s) {
             return s;
         }
-        assert!(start.elapsed() < WATCHDOG, "watchdog: waiting for {what}, last status step {}", s.step);
+        assert!(start.elapsed() < WATCHDOG, "watchdog: waiting for {what}, last status step {}", s.status.step);
         std::thread::sleep(Duration::from_millis(5));
     }
 }
 
 fn paused_at(conn: &mut Connection, step: u64) -> ControlResponse {
-    wait_status(conn, &format!("pause at step {step}"), |s| s.step == step && s.flags & sim_protocol::FLAG_PAUSED != 0)
+    wait_status(conn, &format!("pause at step {step}"), |s| {
+        s.status.step == step && s.status.flags & sim_protocol::FLAG_PAUSED != 0
+    })
 }
 
 fn headless(name: &str, overrides: &[&str]) -> World {
@@ -149,23 +151,21 @@ fn commands_apply_exactly_at_their_step_and_late_ones_are_refused() {
 }
 
 #[test]
-fn every_control_request_is_answered_and_garbage_is_refused() {
+fn control_requests_travel_with_their_answers_and_garbage_is_refused() {
+    // The rules are unit-tested on the state machine; this checks the request-response service
+    // end to end: the info, the status, refusals with their reasons, and a server that answers on.
     let mut served = Served::start("control", &["--scenario", "paper-practical", "--paused"]);
     let mut conn = served.connect(3);
     let info = conn.simple(ControlKind::Info, 0).unwrap();
-    assert_eq!((info.n, info.dt, info.params[1], info.params[2]), (6, 0.01, 4.0, 4.0));
-    assert_eq!(info.protocol_hash, sim_protocol::protocol_hash());
-    assert!(info.flags & sim_protocol::FLAG_PAUSED != 0);
+    let i = info.info;
+    assert_eq!((i.n, i.dt, i.c_q, i.c_p, i.until_step), (6, 0.01, 4.0, 4.0, 20_000));
+    assert_eq!((info.protocol_hash, i.max_subscribers), (sim_protocol::protocol_hash(), 8));
+    assert_eq!(i.scenario(), "paper-practical");
+    assert_eq!(sim_client::model_spec(&i).unwrap(), scenario_spec("paper-practical"));
+    assert!(info.status.flags & sim_protocol::FLAG_PAUSED != 0);
 
-    conn.simple(ControlKind::Resume, 0).unwrap();
-    wait_status(&mut conn, "steps after resume", |s| s.step > 10 && s.flags & sim_protocol::FLAG_PAUSED == 0);
-    let paused = conn.simple(ControlKind::Pause, 0).unwrap();
-    let k = paused.step;
-    assert!(paused.flags & sim_protocol::FLAG_PAUSED != 0);
     conn.simple(ControlKind::Step, 7).unwrap();
-    paused_at(&mut conn, k + 7);
-    conn.simple(ControlKind::RunUntil, k + 20).unwrap();
-    paused_at(&mut conn, k + 20);
+    paused_at(&mut conn, 7);
 
     let refused = |r: Result<ControlResponse, ClientError>, needle: &str| match r {
         Err(ClientError::Refused { message, .. }) => {
@@ -173,42 +173,62 @@ fn every_control_request_is_answered_and_garbage_is_refused() {
         }
         other => panic!("expected a refusal mentioning `{needle}`, got {other:?}"),
     };
-    refused(conn.simple(ControlKind::Step, 0), "count");
     refused(conn.simple(ControlKind::RunUntil, 1), "not after");
     refused(conn.with_text(ControlKind::SetPace, "warp"), "lockstep");
-    refused(conn.with_text(ControlKind::SaveState, ""), "path");
     let junk = served.dir.path("junk.bin");
     std::fs::write(&junk, b"not a save file").unwrap();
     refused(conn.with_text(ControlKind::RestoreState, junk.to_str().unwrap()), "not a spheretrack save file");
     let mut garbage = ControlRequest::new(ControlKind::Status);
     garbage.kind = 999;
     refused(conn.control_ok(garbage, "garbage"), "unknown control request kind 999");
-    let mut bad_join = ControlRequest::new(ControlKind::Join).with_arg(100);
-    bad_join.client_id = 3;
-    bad_join.policy = 42;
-    refused(conn.control_ok(bad_join, "join"), "policy");
-    let mut leave = ControlRequest::new(ControlKind::Leave);
-    leave.client_id = 12345;
-    refused(conn.control_ok(leave, "leave"), "not registered");
-    let mut zero = ControlRequest::new(ControlKind::Register);
-    zero.client_id = 0;
-    refused(conn.control_ok(zero, "register"), "reserved");
+    // A path that is not UTF-8 is refused, never written under a replaced name.
+    let mut save = ControlRequest::new(ControlKind::SaveState);
+    let mut path = served.dir.path("state-").into_os_string().into_encoded_bytes();
+    path.extend_from_slice(b"\xff\xfe.bin");
+    save.text[..path.len()].copy_from_slice(&path);
+    refused(conn.control_ok(save, "save-state"), "not valid UTF-8");
+    let written = std::fs::read_dir(served.dir.path("")).unwrap().flatten();
+    assert!(!written.into_iter().any(|e| e.file_name().to_string_lossy().starts_with("state-")), "nothing saved");
 
     let pace = conn.with_text(ControlKind::SetPace, "realtime:4").unwrap();
-    assert_eq!((pace.pace, pace.pace_factor), (sim_protocol::PACE_REALTIME, 4.0));
-    conn.join(Duration::from_millis(100), Policy::Hold).unwrap();
-    assert_eq!(conn.simple(ControlKind::Status, 0).unwrap().participants, 1);
-    conn.leave().unwrap();
-
+    assert_eq!((pace.status.pace, pace.status.pace_factor), (sim_protocol::PaceKind::Realtime as u32, 4.0));
     let reset = conn.simple(ControlKind::Reset, 0).unwrap();
-    assert_eq!((reset.step, reset.epoch), (0, 1));
-    assert_eq!(reset.state_hash, headless("paper-practical", &[]).state_hash());
+    assert_eq!((reset.status.step, reset.status.epoch), (0, 1));
+    assert_eq!(reset.status.state_hash, headless("paper-practical", &[]).state_hash());
 
     // Still alive and answering after all that.
-    assert_eq!(conn.simple(ControlKind::Status, 0).unwrap().step, 0);
+    assert_eq!(conn.status().unwrap().step, 0);
     conn.simple(ControlKind::Shutdown, 0).unwrap();
     drop(conn);
     served.stopped();
+}
+
+fn scenario_spec(name: &str) -> sim_core::ModelSpec {
+    Scenario::parse(scenario::builtin(name).unwrap(), &[], None).unwrap().model.spec().clone()
+}
+
+#[test]
+fn a_full_snapshot_service_is_named_and_max_subscribers_raises_it() {
+    // Eight subscribers by default: the ninth is told which limit it hit, at once.
+    let served = Served::start("subs8", &["--scenario", "paper-practical", "--paused"]);
+    let eight: Vec<Connection> = (0..8).map(|_| served.connect(0)).collect();
+    let start = Instant::now();
+    let ninth = Connection::connect(INSTANCE, Some(&served.prefix), 0, Duration::from_secs(20));
+    let err = ninth.err().expect("a ninth subscriber is refused").to_string();
+    assert!(err.contains("8 snapshot subscribers") && err.contains("--max-subscribers"), "{err}");
+    assert!(start.elapsed() < Duration::from_secs(10), "refused, not waited out: {:?}", start.elapsed());
+    drop(eight);
+    drop(served);
+
+    let served = Served::start("subs16", &["--scenario", "paper-practical", "--paused", "--max-subscribers", "16"]);
+    let mut ten: Vec<Connection> = (0..10).map(|_| served.connect(0)).collect();
+    assert_eq!(ten[0].info().max_subscribers, 16);
+    ten[0].simple(ControlKind::Step, 3).unwrap();
+    paused_at(&mut ten[0], 3);
+    for (i, c) in ten.iter_mut().enumerate() {
+        let snap = c.next_snapshot(WATCHDOG).unwrap_or_else(|e| panic!("subscriber {i}: {e}"));
+        assert_eq!(snap.header.step, 3, "subscriber {i} has the newest snapshot");
+    }
 }
 
 #[test]
@@ -220,11 +240,11 @@ fn save_and_restore_continue_bit_identically_to_an_uninterrupted_run() {
     let save = served.dir.path("state.bin");
     conn.with_text(ControlKind::SaveState, save.to_str().unwrap()).unwrap();
     conn.simple(ControlKind::RunUntil, 400).unwrap();
-    let uninterrupted = paused_at(&mut conn, 400).state_hash;
+    let uninterrupted = paused_at(&mut conn, 400).status.state_hash;
     let restored = conn.with_text(ControlKind::RestoreState, save.to_str().unwrap()).unwrap();
-    assert_eq!(restored.step, 200);
+    assert_eq!(restored.status.step, 200);
     conn.simple(ControlKind::RunUntil, 400).unwrap();
-    assert_eq!(paused_at(&mut conn, 400).state_hash, uninterrupted);
+    assert_eq!(paused_at(&mut conn, 400).status.state_hash, uninterrupted);
     let mut world = headless("paper-complete-exact", &[]);
     world.step_n(400);
     assert_eq!(uninterrupted, world.state_hash());
@@ -238,40 +258,6 @@ fn save_and_restore_continue_bit_identically_to_an_uninterrupted_run() {
     assert!(ok && out.starts_with("identical"), "{out}");
 }
 
-/// Drives a lockstep server with the paper's law from this process; returns the journal.
-fn lockstep_run(test: &str) -> String {
-    let mut served = Served::start(
-        test,
-        &[
-            "--scenario",
-            "paper-complete-exact",
-            "--pace",
-            "lockstep",
-            "--target-control",
-            "external",
-            "--until",
-            "3",
-            "--exit-at-until",
-        ],
-    );
-    let mut conn = served.connect(11);
-    conn.join(Duration::from_secs(10), Policy::Abort).unwrap();
-    loop {
-        let snap = match conn.next_snapshot(Duration::from_secs(10)) {
-            Ok(s) => s,
-            Err(ClientError::Timeout { .. }) => break,
-            Err(e) => panic!("{e}"),
-        };
-        if snap.header.flags & sim_protocol::FLAG_FINISHED != 0 {
-            break;
-        }
-        let t = snap.header.t;
-        conn.send_input(snap.header.step, [0.5 * t.cos(), 0.5 * t.sin(), 0.5]).unwrap();
-    }
-    drop(conn);
-    served.stopped()
-}
-
 fn replay(dir: &TestDir, journal: &str) -> (bool, String) {
     let path = dir.path("replay-journal");
     std::fs::write(&path, journal).unwrap();
@@ -281,40 +267,6 @@ fn replay(dir: &TestDir, journal: &str) -> (bool, String) {
     );
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     (out.status.success(), text)
-}
-
-#[test]
-fn lockstep_runs_are_reproducible_and_replay_catches_a_tampered_journal() {
-    let a = lockstep_run("lockstep_a");
-    let b = lockstep_run("lockstep_b");
-    let (ha, hb) = (hash_lines(&a), hash_lines(&b));
-    assert_eq!(ha.len(), 301, "a hash for every step 0..=300");
-    assert_eq!(ha, hb, "two lockstep runs with the same driver give the same hashes");
-
-    let dir = TestDir::new("lockstep_replay");
-    let (ok, out) = replay(&dir, &a);
-    assert!(ok && out.starts_with("identical: 301 hashes"), "{out}");
-
-    // Change the input applied at step 100: the state at step 101 must differ.
-    let tampered: String = a
-        .lines()
-        .map(|l| {
-            if l.starts_with("input 100 ") {
-                let mut f: Vec<String> = l.split(' ').map(str::to_string).collect();
-                // A low mantissa bit of u would vanish below the state's rounding; flip one at ~1e-4.
-                let x = u64::from_str_radix(&f[4], 16).unwrap() ^ (1 << 38);
-                f[4] = format!("{x:016x}");
-                f.join(" ")
-            } else {
-                l.to_string()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    assert_ne!(tampered, a);
-    let (ok, out) = replay(&dir, &tampered);
-    assert!(!ok, "--verify must fail on a tampered journal");
-    assert!(out.starts_with("differs at step 101"), "{out}");
 }
 
 #[test]
@@ -369,7 +321,7 @@ fn bad_commands_leave_the_state_hash_sequence_of_a_clean_run() {
 fn sigterm_shuts_down_cleanly_and_flushes_the_journal() {
     let mut served = Served::start("sigterm", &["--scenario", "paper-complete-exact", "--pace", "realtime"]);
     let mut conn = served.connect(4);
-    wait_status(&mut conn, "a few steps", |s| s.step >= 5);
+    wait_status(&mut conn, "a few steps", |s| s.status.step >= 5);
     let files = prefix_files(&served.prefix);
     assert!(files.len() > 1, "the server has shared memory: {files:?}");
     // iceoryx2's per-prefix management segment is shared by design; the service data is not.
@@ -382,50 +334,6 @@ fn sigterm_shuts_down_cleanly_and_flushes_the_journal() {
     served.server.signal(15);
     let journal = served.stopped();
     assert!(journal.trim_end().ends_with("exit: signal"), "journal tail: {}", &journal[journal.len() - 200..]);
-}
-
-#[test]
-fn a_killed_server_restarts_in_the_same_prefix_at_once() {
-    let mut served = Served::start("restart", &["--scenario", "paper-practical"]);
-    drop(served.connect(8));
-    served.server.signal(9);
-    served.server.wait(WATCHDOG);
-    assert!(prefix_files(&served.prefix).len() > 1, "SIGKILL leaves stale files behind");
-    served.server = spawn_server(&served.dir, &served.prefix, "server2", &["--scenario", "paper-practical"]);
-    let mut conn = served.connect(9);
-    wait_status(&mut conn, "the new server to step", |s| s.step > 0);
-    conn.simple(ControlKind::Shutdown, 0).unwrap();
-    drop(conn);
-    let prefix = served.prefix.clone();
-    let status = served.server.wait(WATCHDOG);
-    assert!(status.success());
-    // Nothing of the killed server is left once its successor exits cleanly.
-    let left = prefix_files(&prefix);
-    assert!(left.iter().all(|p| p.to_string_lossy().ends_with("global_mgmt")), "stale files: {left:?}");
-}
-
-#[test]
-fn a_silent_lockstep_participant_is_evicted_and_journaled() {
-    let mut served = Served::start(
-        "evict",
-        &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"],
-    );
-    let mut conn = served.connect(21);
-    let mut quiet = served.connect(22);
-    quiet.join(Duration::from_millis(200), Policy::Evict).unwrap();
-    conn.join(Duration::from_secs(30), Policy::Abort).unwrap();
-    drop(quiet); // joined, then never sends anything (as if it died)
-    for _ in 0..5 {
-        let snap = conn.next_snapshot(WATCHDOG).unwrap();
-        conn.send_done(snap.header.step).unwrap();
-    }
-    let s = wait_status(&mut conn, "five steps", |s| s.step >= 5);
-    assert_eq!(s.participants, 1);
-    conn.simple(ControlKind::Shutdown, 0).unwrap();
-    drop(conn);
-    let journal = served.stopped();
-    assert!(journal.contains("lockstep client 22 missed its deadline for step 0: policy evict"), "{journal}");
-    assert!(journal.contains("evicted lockstep client 22"));
 }
 
 #[test]

@@ -52,30 +52,64 @@ enum Request {
 }
 
 fn print_status(r: &ControlResponse) {
-    let flags = [
-        (sim_protocol::FLAG_PAUSED, "paused"),
-        (sim_protocol::FLAG_FINISHED, "finished"),
-        (sim_protocol::FLAG_EXTERNAL, "external-target"),
-    ]
-    .iter()
-    .filter(|(f, _)| r.flags & f != 0)
-    .map(|(_, n)| *n)
-    .collect::<Vec<_>>()
-    .join(",");
-    let pace = match r.pace {
-        sim_protocol::PACE_REALTIME => format!("realtime:{}", r.pace_factor),
-        sim_protocol::PACE_LOCKSTEP => "lockstep".into(),
-        _ => "fast".into(),
+    let st = &r.status;
+    let flags = sim_protocol::Flag::ALL
+        .iter()
+        .filter(|f| st.flags & (**f as u32) != 0)
+        .map(|f| f.name())
+        .collect::<Vec<_>>()
+        .join(",");
+    let pace = match sim_protocol::PaceKind::try_from(st.pace) {
+        Ok(sim_protocol::PaceKind::Realtime) => format!("realtime:{}", st.pace_factor),
+        Ok(p) => p.name().to_string(),
+        Err(e) => e.to_string(),
     };
+    let run = sim_protocol::RunState::try_from(st.run_state).map_or_else(|e| e.to_string(), |r| r.name().to_string());
+    let run = if st.stop_at > 0 { format!("{run} {}", st.stop_at) } else { run };
     println!(
-        "{}\nstep {} t {} hash {:016x} pace {pace} flags [{flags}] participants {} overruns {} epoch {}",
+        "{}\nstep {} t {} hash {:016x} {run} pace {pace} flags [{flags}] clients {} participants {} (waiting for {}) overruns {} epoch {}",
         r.message(),
-        r.step,
-        r.t,
-        r.state_hash,
-        r.participants,
-        r.overruns,
-        r.epoch
+        st.step,
+        st.t,
+        st.state_hash,
+        st.clients,
+        st.participants,
+        st.waiting_for,
+        st.overruns,
+        st.epoch
+    );
+}
+
+fn print_info(r: &ControlResponse) {
+    let i = &r.info;
+    let name = |v: Result<&'static str, sim_protocol::UnknownValue>| v.unwrap_or("?");
+    use sim_protocol::{CooperationKind, LawKind, ModelKind, TargetLawKind};
+    println!(
+        "scenario {} model {} law {} cooperation {} beta {} target {} a {} u {:?}\n\
+         N {} dt {} start step {} until step {} sigma {} c_q {} c_p {} psi {} k0 {} max |u| {}\n\
+         max subscribers {} (snapshot memory {:.1} MiB) schema {} protocol {:016x}",
+        i.scenario(),
+        name(ModelKind::try_from(i.model).map(ModelKind::name)),
+        name(LawKind::try_from(i.law).map(LawKind::name)),
+        name(CooperationKind::try_from(i.cooperation).map(CooperationKind::name)),
+        i.beta,
+        name(TargetLawKind::try_from(i.target_law).map(TargetLawKind::name)),
+        i.target_a,
+        i.target_u,
+        i.n,
+        i.dt,
+        i.start_step,
+        i.until_step,
+        i.sigma,
+        i.c_q,
+        i.c_p,
+        i.psi,
+        i.k0,
+        i.max_u,
+        i.max_subscribers,
+        i.snapshot_bytes as f64 / (1u64 << 20) as f64,
+        r.schema,
+        r.protocol_hash
     );
 }
 
@@ -87,20 +121,7 @@ fn run() -> Result<ExitCode> {
         Request::Status => conn.simple(ControlKind::Status, 0)?,
         Request::Info => {
             let r = conn.simple(ControlKind::Info, 0)?;
-            let p = r.params;
-            println!(
-                "scenario {} N {} dt {} sigma {} c_q {} c_p {} psi {} k0 {} schema {} protocol {:016x}",
-                r.scenario(),
-                r.n,
-                r.dt,
-                p[0],
-                p[1],
-                p[2],
-                p[3],
-                p[4],
-                r.schema,
-                r.protocol_hash
-            );
+            print_info(&r);
             r
         }
         Request::Pause => conn.simple(ControlKind::Pause, 0)?,

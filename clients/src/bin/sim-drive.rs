@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use sim_client::sim_protocol::{self, AckStatus};
+use sim_client::sim_protocol::AckStatus;
 use sim_client::{ack_status, lost, ConnectArgs, LockstepArgs};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -93,14 +93,14 @@ fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
     let mut conn = cli.connect.connect(cli.id)?;
     let law = match cli.law.as_str() {
-        "paper" => Law::Periodic(cli.a.unwrap_or(conn.info().params[5])),
+        "paper" => Law::Periodic(cli.a.unwrap_or(conn.info().target_a)),
         "constant" => Law::Constant(triple(cli.u.as_deref().context("--law constant needs --u ux,uy,uz")?, "--u")?),
         "schedule" => {
             Law::Schedule(read_schedule(cli.schedule.as_ref().context("--law schedule needs --schedule FILE")?)?)
         }
         other => bail!("--law `{other}`: use paper, constant or schedule"),
     };
-    if conn.info().flags & sim_protocol::FLAG_EXTERNAL == 0 {
+    if !conn.external_target() {
         bail!("the server drives the target itself; start it with --target-control external");
     }
     cli.lockstep.join_if_asked(&mut conn)?;

@@ -52,11 +52,11 @@ fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
     let mut conn = cli.connect.connect(cli.id)?;
     let info = *conn.info();
-    if info.pace != sim_protocol::PACE_LOCKSTEP {
+    if conn.status()?.pace != sim_protocol::PaceKind::Lockstep as u32 {
         bail!("the server must run with --pace lockstep (the closed loop is what is measured)");
     }
-    let external = info.flags & sim_protocol::FLAG_EXTERNAL != 0;
-    let a = info.params[5];
+    let external = conn.external_target();
+    let a = info.target_a;
     conn.join(Duration::from_secs(5), Policy::Evict)?;
     let (mut snapshot, mut ack, mut round_trip) = (histogram(), histogram(), histogram());
     let timeout = cli.connect.timeout();

@@ -72,7 +72,7 @@ fn run() -> Result<ExitCode> {
         .context("--fit-window must be t0,t1 with t0 < t1")?;
     let mut conn = cli.connect.connect(if cli.lockstep.lockstep { cli.id } else { 0 })?;
     let info = *conn.info();
-    let spec = model_spec(&info);
+    let spec = model_spec(&info)?;
     let every = ((cli.every / info.dt).round() as u64).max(1);
     let mut metrics = cli.metrics.as_ref().map(|p| Recorder::create(p, &records::metrics_header())).transpose()?;
     let mut states = cli.states.as_ref().map(|p| Recorder::create(p, records::STATES_HEADER)).transpose()?;

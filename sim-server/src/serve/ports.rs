@@ -8,7 +8,7 @@ use sim_protocol::iceoryx2::port::server::Server as RrServer;
 use sim_protocol::iceoryx2::port::subscriber::Subscriber;
 use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::{
-    AgentState, CommandAck, ControlRequest, ControlResponse, Instance, Side, SnapshotHeader, TargetCommand,
+    AgentState, CommandAck, ControlRequest, ControlResponse, Instance, Limits, Side, SnapshotHeader, TargetCommand,
 };
 use tracing::warn;
 
@@ -28,7 +28,8 @@ fn ipc_err(what: &str) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) 
 }
 
 impl Ports {
-    pub(super) fn open(instance: &Instance, n: usize) -> Result<Self> {
+    pub(super) fn open(instance: &Instance, n: usize, limits: Limits) -> Result<Self> {
+        let side = Side::Server(limits);
         let node = instance.node("sim-server").map_err(ipc_err("cannot create the iceoryx2 node"))?;
         let busy = |e: String| {
             anyhow::anyhow!(
@@ -36,34 +37,34 @@ impl Ports {
                 instance.name
             )
         };
-        let snapshots = sim_protocol::snapshot_service(&node, instance, Side::Server)
+        let snapshots = sim_protocol::snapshot_service(&node, instance, side)
             .map_err(ipc_err("snapshot service"))?
             .publisher_builder()
             .initial_max_slice_len(n)
             .max_loaned_samples(1)
             .create()
             .map_err(|e| busy(format!("snapshot publisher: {e:?}")))?;
-        let snapshot_event = sim_protocol::event_service(&node, instance, "snapshot", Side::Server)
+        let snapshot_event = sim_protocol::event_service(&node, instance, "snapshot", side)
             .map_err(ipc_err("snapshot event service"))?
             .notifier_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("snapshot notifier: {e:?}"))?;
-        let commands = sim_protocol::command_service(&node, instance, Side::Server)
+        let commands = sim_protocol::command_service(&node, instance, side)
             .map_err(ipc_err("command service"))?
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("command subscriber: {e:?}"))?;
-        let acks = sim_protocol::ack_service(&node, instance, Side::Server)
+        let acks = sim_protocol::ack_service(&node, instance, side)
             .map_err(ipc_err("ack service"))?
             .publisher_builder()
             .create()
             .map_err(|e| busy(format!("ack publisher: {e:?}")))?;
-        let control = sim_protocol::control_service(&node, instance, Side::Server)
+        let control = sim_protocol::control_service(&node, instance, side)
             .map_err(ipc_err("control service"))?
             .server_builder()
             .create()
             .map_err(|e| busy(format!("control server: {e:?}")))?;
-        let wake = sim_protocol::event_service(&node, instance, "wake", Side::Server)
+        let wake = sim_protocol::event_service(&node, instance, "wake", side)
             .map_err(ipc_err("wake event service"))?
             .listener_builder()
             .create()

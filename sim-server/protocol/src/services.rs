@@ -1,0 +1,282 @@
+//! Service names, the builders every side uses (so QoS can never disagree), publishing, and
+//! the clock shared by every process of a host.
+
+use crate::{AgentState, CommandAck, ControlRequest, ControlResponse, SnapshotHeader, TargetCommand};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+
+/// CLOCK_MONOTONIC in ns, the clock of `publish_ns` and `send_ns`: one clock for every process
+/// of the host, unlike `std::time::Instant`, whose value cannot leave the process.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the valid timespec we pass; CLOCK_MONOTONIC always exists
+    // on Linux, so it cannot fail.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Publishes one snapshot without an intermediate copy: loans a sample of `n` agents in shared
+/// memory, writes the header, lets `fill` write the agents straight into it, stamps
+/// `publish_ns` last, sends, and notifies blocked subscribers. Returns the number of
+/// subscribers reached.
+///
+/// # Safety
+///
+/// `fill` must initialise every element of the slice it is given (it may do so on several
+/// threads); the sample is sent as initialised afterwards.
+pub unsafe fn publish_snapshot(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, [AgentState], SnapshotHeader>,
+    notifier: &iceoryx2::port::notifier::Notifier<ipc::Service>,
+    header: SnapshotHeader,
+    n: usize,
+    fill: impl FnOnce(&mut [core::mem::MaybeUninit<AgentState>]),
+) -> Result<usize, String> {
+    let mut sample = publisher.loan_slice_uninit(n).map_err(|e| format!("loan: {e:?}"))?;
+    *sample.user_header_mut() = header;
+    fill(sample.payload_mut());
+    // SAFETY: the caller's contract: `fill` initialised all n elements.
+    let mut sample = unsafe { sample.assume_init() };
+    sample.user_header_mut().publish_ns = monotonic_ns();
+    let reached = sample.send().map_err(|e| format!("send: {e:?}"))?;
+    // A missed wake-up only delays a subscriber until its next deadline; it is not an error.
+    let _ = notifier.notify();
+    Ok(reached)
+}
+
+/// Settings of one server instance shared by every process that talks to it.
+#[derive(Debug, Clone)]
+pub struct Instance {
+    /// The instance name (services are `spheretrack/<name>/...`).
+    pub name: String,
+    /// The iceoryx2 config with the prefix set.
+    pub config: Config,
+}
+
+/// A service name or prefix that iceoryx2 refuses.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BadName(pub String);
+
+impl std::fmt::Display for BadName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadName {}
+
+impl Instance {
+    /// An instance named `name` under the iceoryx2 prefix `prefix` (default `iox2_`).
+    pub fn new(name: &str, prefix: Option<&str>) -> Result<Self, BadName> {
+        if name.is_empty() || name.contains('/') {
+            return Err(BadName(format!("--instance `{name}`: must be non-empty and contain no `/`")));
+        }
+        let mut config = Config::default();
+        if let Some(prefix) = prefix {
+            config.global.prefix = FileName::new(prefix.as_bytes())
+                .map_err(|e| BadName(format!("--prefix `{prefix}`: not a valid file name ({e:?})")))?;
+        }
+        Ok(Instance { name: name.to_string(), config })
+    }
+
+    /// `spheretrack/<instance>/<leaf>`.
+    pub fn service_name(&self, leaf: &str) -> Result<ServiceName, BadName> {
+        let s = format!("spheretrack/{}/{leaf}", self.name);
+        ServiceName::new(&s).map_err(|e| BadName(format!("service name `{s}`: {e:?}")))
+    }
+
+    /// A node of this instance's config.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, Box<dyn std::error::Error + Send + Sync>> {
+        let node_name = NodeName::new(name).map_err(|e| BadName(format!("node name `{name}`: {e:?}")))?;
+        Ok(NodeBuilder::new().name(&node_name).config(&self.config).create::<ipc::Service>()?)
+    }
+}
+
+/// How many clients a server admits; the server sizes every service from it, clients require
+/// nothing (they open whatever the server created).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Snapshot subscribers (`--max-subscribers`); shared memory is preallocated for each.
+    pub max_subscribers: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits { max_subscribers: DEFAULT_MAX_SUBSCRIBERS }
+    }
+}
+
+impl Limits {
+    /// Clients of the per-client services (control, commands, acks, events): every snapshot
+    /// subscriber may also command, plus room for tools such as `sim-ctl` beside them.
+    pub fn clients(&self) -> usize {
+        self.max_subscribers + 8
+    }
+
+    /// Nodes per service: every client, the server, and one spare.
+    pub fn nodes(&self) -> usize {
+        self.clients() + 2
+    }
+
+    /// The shared memory the snapshot service preallocates for `n` agents, in bytes: iceoryx2
+    /// reserves `max_subscribers × (buffer 1 + borrowed 1) + history 1 + loaned 1` samples of
+    /// the header and `n` agents each (the 64 bytes of iceoryx2's own header included).
+    pub fn snapshot_bytes(&self, n: usize) -> u64 {
+        let samples = 2 * self.max_subscribers as u64 + 2;
+        let sample =
+            64 + core::mem::size_of::<SnapshotHeader>() as u64 + n as u64 * core::mem::size_of::<AgentState>() as u64;
+        samples.saturating_mul(sample)
+    }
+}
+
+/// The default of `--max-subscribers`.
+pub const DEFAULT_MAX_SUBSCRIBERS: usize = 8;
+
+/// Whether a builder creates the service (the server, with its limits) or only opens it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// `open_or_create`, sized by the limits.
+    Server(Limits),
+    /// `open`: fails while the server has not created the service yet.
+    Client,
+}
+
+/// Any error of the service builders (iceoryx2's errors differ per pattern).
+pub type ServiceError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Why a client could not open a service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OpenFailure {
+    /// It does not exist (yet), or is being created or removed: no server there now; retry.
+    Absent,
+    /// It has as many nodes as the server admits.
+    TooManyNodes,
+    /// It exists but cannot be opened (another protocol build, permissions, corruption).
+    Unusable,
+}
+
+/// Classifies an error of a [`Side::Client`] builder.
+pub fn open_failure(e: &ServiceError) -> OpenFailure {
+    use iceoryx2::service::builder::event::EventOpenError as E;
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as P;
+    use iceoryx2::service::builder::request_response::RequestResponseOpenError as R;
+    if let Some(e) = e.downcast_ref::<P>() {
+        return match e {
+            P::DoesNotExist | P::HangsInCreation | P::IsMarkedForDestruction => OpenFailure::Absent,
+            P::ExceedsMaxNumberOfNodes => OpenFailure::TooManyNodes,
+            _ => OpenFailure::Unusable,
+        };
+    }
+    if let Some(e) = e.downcast_ref::<E>() {
+        return match e {
+            E::DoesNotExist | E::HangsInCreation => OpenFailure::Absent,
+            E::ExceedsMaxNumberOfNodes => OpenFailure::TooManyNodes,
+            _ => OpenFailure::Unusable,
+        };
+    }
+    if let Some(e) = e.downcast_ref::<R>() {
+        return match e {
+            R::DoesNotExist | R::HangsInCreation | R::IsMarkedForDestruction => OpenFailure::Absent,
+            R::ExceedsMaxNumberOfNodes => OpenFailure::TooManyNodes,
+            _ => OpenFailure::Unusable,
+        };
+    }
+    OpenFailure::Unusable
+}
+
+/// The snapshot service: history 1 so a late joiner gets the newest snapshot at once, buffer 1
+/// with safe overflow so a slow subscriber never slows the server (it sees the newest).
+pub fn snapshot_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    side: Side,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>, ServiceError> {
+    let builder = node
+        .service_builder(&instance.service_name("snapshot")?)
+        .publish_subscribe::<[AgentState]>()
+        .user_header::<SnapshotHeader>()
+        .max_publishers(1)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true);
+    Ok(match side {
+        Side::Server(limits) => {
+            builder.max_subscribers(limits.max_subscribers).max_nodes(limits.nodes()).open_or_create()?
+        }
+        Side::Client => builder.open()?,
+    })
+}
+
+/// The queue depth of commands and acks per subscriber.
+pub const COMMAND_QUEUE: usize = 256;
+
+/// The command service: many publishers, one subscriber (the server).
+pub fn command_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    side: Side,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, TargetCommand, ()>, ServiceError> {
+    let builder = node
+        .service_builder(&instance.service_name("commands")?)
+        .publish_subscribe::<TargetCommand>()
+        .max_subscribers(2)
+        .history_size(0)
+        .subscriber_max_buffer_size(COMMAND_QUEUE)
+        .enable_safe_overflow(true);
+    Ok(match side {
+        Side::Server(limits) => builder.max_publishers(limits.clients()).max_nodes(limits.nodes()).open_or_create()?,
+        Side::Client => builder.open()?,
+    })
+}
+
+/// The acknowledgement service: the server publishes, clients filter by their id.
+pub fn ack_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    side: Side,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, CommandAck, ()>, ServiceError> {
+    let builder = node
+        .service_builder(&instance.service_name("acks")?)
+        .publish_subscribe::<CommandAck>()
+        .max_publishers(1)
+        .history_size(0)
+        .subscriber_max_buffer_size(COMMAND_QUEUE)
+        .enable_safe_overflow(true);
+    Ok(match side {
+        Side::Server(limits) => builder.max_subscribers(limits.clients()).max_nodes(limits.nodes()).open_or_create()?,
+        Side::Client => builder.open()?,
+    })
+}
+
+/// The control service.
+pub fn control_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    side: Side,
+) -> Result<request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>, ServiceError> {
+    let builder = node
+        .service_builder(&instance.service_name("control")?)
+        .request_response::<ControlRequest, ControlResponse>()
+        .max_servers(1);
+    Ok(match side {
+        Side::Server(limits) => builder.max_clients(limits.clients()).max_nodes(limits.nodes()).open_or_create()?,
+        Side::Client => builder.open()?,
+    })
+}
+
+/// An event service of this instance (`snapshot` wakes subscribers, `wake` wakes the server).
+pub fn event_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    leaf: &str,
+    side: Side,
+) -> Result<event::PortFactory<ipc::Service>, ServiceError> {
+    let builder = node.service_builder(&instance.service_name(leaf)?).event();
+    Ok(match side {
+        Side::Server(limits) => {
+            let ports = limits.clients() + 1;
+            builder.max_notifiers(ports).max_listeners(ports).max_nodes(limits.nodes()).open_or_create()?
+        }
+        Side::Client => builder.open()?,
+    })
+}

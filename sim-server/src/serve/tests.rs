@@ -1,0 +1,371 @@
+//! The server's rules, one test each, on the state machine with scripted times: no ports, no
+//! processes, no sleeps.
+
+use super::machine::{Effect, Event, Exit, Machine, Next, Run, Settings};
+use super::queue::MAX_PENDING;
+use crate::journal::Entry;
+use crate::pace::Pace;
+use sim_protocol::{
+    AckStatus, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Limits, RunState, TargetCommand,
+    TimeoutPolicy, FLAG_FINISHED, FLAG_PAUSED,
+};
+use std::time::{Duration, Instant};
+
+/// A served `paper-complete-exact` (N = 6, dt = 0.01) until step `until`.
+struct Sut {
+    m: Machine,
+    t0: Instant,
+    effects: Vec<Effect>,
+}
+
+fn settings(external: bool) -> Settings {
+    Settings {
+        external,
+        max_u: 10.0,
+        paused: false,
+        exit_at_until: false,
+        min_participants: 1,
+        hash_every: 1,
+        limits: Limits::default(),
+    }
+}
+
+fn sut(external: bool, pace: Pace, until: u64) -> Sut {
+    sut_with(settings(external), pace, until)
+}
+
+fn sut_with(settings: Settings, pace: Pace, until: u64) -> Sut {
+    let text = sim_core::scenario::builtin("paper-complete-exact").expect("built in");
+    let mut overrides = vec![format!("until={}", until as f64 * 0.01)];
+    if settings.external {
+        overrides.push("target_law=\"external\"".into());
+    }
+    let sc = sim_core::Scenario::parse(text, &overrides, None).expect("valid scenario");
+    assert_eq!(sc.until_step, until);
+    let world = super::requests::fresh_world(&sc).expect("a world");
+    let t0 = Instant::now();
+    let mut s = Sut { m: Machine::new(sc, world, settings, pace, t0), t0, effects: Vec::new() };
+    s.drain();
+    s
+}
+
+impl Sut {
+    fn at(&self, ms: u64) -> Instant {
+        self.t0 + Duration::from_millis(ms)
+    }
+
+    fn drain(&mut self) -> Vec<Effect> {
+        let mut out = Vec::new();
+        self.m.swap_effects(&mut out);
+        self.effects.extend(out.iter().cloned());
+        out
+    }
+
+    fn request(&mut self, req: ControlRequest, ms: u64) -> ControlResponse {
+        let r = self.m.handle(Event::Request(&req), self.at(ms)).expect("answered");
+        self.drain();
+        r
+    }
+
+    fn ok(&mut self, req: ControlRequest) -> ControlResponse {
+        let r = self.request(req, 0);
+        assert_eq!(r.ok, 1, "refused: {}", r.message());
+        r
+    }
+
+    fn refused(&mut self, req: ControlRequest) -> String {
+        let r = self.request(req, 0);
+        assert_eq!(r.ok, 0, "carried out: {}", r.message());
+        r.message()
+    }
+
+    fn register(&mut self, id: u64) {
+        self.ok(ControlRequest::new(ControlKind::Register).with_client(id));
+    }
+
+    fn join(&mut self, id: u64, deadline_ms: u64, policy: TimeoutPolicy) {
+        let mut req = ControlRequest::new(ControlKind::Join).with_client(id).with_arg(deadline_ms);
+        req.policy = policy as u32;
+        self.ok(req);
+    }
+
+    fn send(&mut self, client_id: u64, seq: u64, step: u64, kind: CommandKind, u: [f64; 3]) -> Vec<CommandAck> {
+        let c = TargetCommand { client_id, seq, apply_at_step: step, u, kind: kind as u32, ..Default::default() };
+        assert!(self.m.handle(Event::Command(&c), self.t0).is_none());
+        acks(&self.drain())
+    }
+
+    /// Steps once if the machine says so at `ms`, and returns the acks of the step.
+    fn step(&mut self, ms: u64) -> Vec<CommandAck> {
+        assert_eq!(self.m.next(self.at(ms)), Next::Step, "expected a step at {ms} ms (run {:?})", self.m.run());
+        self.m.step();
+        acks(&self.drain())
+    }
+
+    fn run_to_end(&mut self) {
+        while self.m.next(self.t0) == Next::Step {
+            self.m.step();
+            self.drain();
+        }
+    }
+
+    fn notes(&mut self) -> Vec<String> {
+        self.drain();
+        self.effects
+            .iter()
+            .filter_map(|e| if let Effect::Note { text, .. } = e { Some(text.clone()) } else { None })
+            .collect()
+    }
+
+    fn last_published_flags(&self) -> u32 {
+        let Some(Effect::Publish { hash }) = self.effects.iter().rev().find(|e| matches!(e, Effect::Publish { .. }))
+        else {
+            panic!("nothing published")
+        };
+        self.m.snapshot_header(*hash).flags
+    }
+}
+
+fn acks(effects: &[Effect]) -> Vec<CommandAck> {
+    effects.iter().filter_map(|e| if let Effect::Ack(a) = e { Some(*a) } else { None }).collect()
+}
+
+fn status(a: &CommandAck) -> AckStatus {
+    AckStatus::try_from(a.status).expect("a valid status")
+}
+
+const U: [f64; 3] = [0.0, 0.0, 0.5];
+
+#[test]
+fn the_highest_client_and_seq_wins_a_step_the_others_are_superseded() {
+    let mut s = sut(true, Pace::Fast, 100);
+    s.register(3);
+    s.register(9);
+    assert!(s.send(9, 1, 0, CommandKind::Input, [0.0, 0.0, 0.9]).is_empty(), "accepted commands wait");
+    assert!(s.send(3, 7, 0, CommandKind::Input, [0.0, 0.0, 0.3]).is_empty());
+    let acks = s.step(0);
+    let by = |id: u64| status(acks.iter().find(|a| a.client_id == id).expect("acked"));
+    assert_eq!((by(9), by(3)), (AckStatus::Applied, AckStatus::Superseded));
+    assert!(acks.iter().all(|a| a.step == 0));
+    assert_eq!(s.m.world().held_input().z, 0.9);
+    assert!(s.effects.contains(&Effect::Journal(Entry::Input { step: 0, client: 9, seq: 1, u: [0.0, 0.0, 0.9] })));
+}
+
+#[test]
+fn refusals_name_their_reason_in_the_ack() {
+    let mut s = sut(true, Pace::Fast, 100);
+    let one = |s: &mut Sut, c, seq, step, kind, u| {
+        let a = s.send(c, seq, step, kind, u);
+        assert_eq!(a.len(), 1, "one ack for a refused command");
+        status(&a[0])
+    };
+    assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, U), AckStatus::UnknownClient);
+    s.register(5);
+    assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, [f64::NAN, 0.0, 0.0]), AckStatus::NonFinite);
+    assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, [11.0, 0.0, 0.0]), AckStatus::AboveBound);
+    let bad = TargetCommand { client_id: 5, seq: 1, kind: 7, ..Default::default() };
+    s.m.handle(Event::Command(&bad), s.t0);
+    assert_eq!(status(&acks(&s.drain())[0]), AckStatus::BadKind);
+    s.step(0);
+    assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, U), AckStatus::Late);
+    let mut builtin = sut(false, Pace::Fast, 100);
+    builtin.register(5);
+    assert_eq!(one(&mut builtin, 5, 1, 0, CommandKind::Input, U), AckStatus::BuiltinControl);
+    assert!(builtin.send(5, 2, 0, CommandKind::Done, U).is_empty(), "done is fine under builtin control");
+}
+
+#[test]
+fn refused_commands_do_not_use_up_a_seq_and_stale_ones_echo_their_own() {
+    let mut s = sut(true, Pace::Fast, 100);
+    s.register(5);
+    s.step(0);
+    assert_eq!(status(&s.send(5, 4, 0, CommandKind::Input, U)[0]), AckStatus::Late);
+    assert!(s.send(5, 4, 1, CommandKind::Input, U).is_empty(), "seq 4 is still free after a refusal");
+    let stale = s.send(5, 4, 2, CommandKind::Input, U);
+    assert_eq!((status(&stale[0]), stale[0].seq), (AckStatus::StaleSeq, 4));
+    assert_eq!(status(&s.send(5, 3, 2, CommandKind::Input, U)[0]), AckStatus::StaleSeq);
+}
+
+#[test]
+fn the_queue_of_future_commands_is_bounded() {
+    let mut s = sut(true, Pace::Fast, 100);
+    s.register(5);
+    for i in 0..MAX_PENDING as u64 {
+        assert!(s.send(5, i + 1, 10 + i, CommandKind::Done, U).is_empty());
+    }
+    let full = s.send(5, MAX_PENDING as u64 + 1, 5, CommandKind::Done, U);
+    assert_eq!(status(&full[0]), AckStatus::QueueFull);
+}
+
+#[test]
+fn a_reset_supersedes_queued_commands_keeps_the_run_state_and_publishes() {
+    let mut s = sut(true, Pace::Fast, 100);
+    s.register(5);
+    s.step(0);
+    s.send(5, 1, 50, CommandKind::Input, U);
+    let r = s.ok(ControlRequest::new(ControlKind::Reset));
+    let superseded = acks(&s.effects);
+    assert_eq!((status(&superseded[0]), superseded[0].seq), (AckStatus::Superseded, 1));
+    assert_eq!((r.status.step, r.status.epoch), (0, 1));
+    assert_eq!(r.status.run_state, RunState::Running as u32, "reset does not pause");
+    assert!(matches!(s.effects.last(), Some(Effect::Journal(Entry::Hash { step: 0, .. }))));
+    assert_eq!(s.m.next(s.t0), Next::Step);
+}
+
+#[test]
+fn done_for_step_k_makes_a_participant_ready_through_k() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 1000, TimeoutPolicy::Pause);
+    assert!(matches!(s.m.next(s.t0), Next::Wait(_)), "step 0 waits for the participant");
+    s.send(5, 1, 2, CommandKind::Done, U);
+    for _ in 0..3 {
+        s.step(0);
+    }
+    assert!(matches!(s.m.next(s.t0), Next::Wait(_)), "done(2) allows steps 0, 1, 2, not 3");
+    let r = s.ok(ControlRequest::new(ControlKind::Status));
+    assert_eq!((r.status.step, r.status.participants, r.status.waiting_for), (3, 1, 1));
+}
+
+#[test]
+fn lockstep_waits_for_min_participants_before_its_first_step() {
+    let mut settings = settings(true);
+    settings.min_participants = 2;
+    let mut s = sut_with(settings, Pace::Lockstep, 100);
+    s.join(5, 1000, TimeoutPolicy::Hold);
+    s.send(5, 1, 0, CommandKind::Done, U);
+    assert!(matches!(s.m.next(s.at(5000)), Next::Wait(_)), "one of two: no step, not even after a deadline");
+    s.join(6, 1000, TimeoutPolicy::Hold);
+    s.send(6, 1, 0, CommandKind::Done, U);
+    s.step(5000);
+    assert!(s.notes().iter().any(|n| n == "lockstep starts with 2 participants"));
+}
+
+#[test]
+fn hold_steps_at_the_deadline_with_the_last_input() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 200, TimeoutPolicy::Hold);
+    s.send(5, 1, 0, CommandKind::Input, U);
+    s.step(0);
+    assert_eq!(s.m.next(s.at(10)), Next::Wait(super::machine::IDLE_WAIT), "long waits are cut to look around");
+    assert_eq!(s.m.next(s.at(180)), Next::Wait(Duration::from_millis(30)), "the deadline counts from 10 ms");
+    s.step(210);
+    assert_eq!(s.m.world().held_input().z, 0.5, "held");
+    assert!(s.notes().iter().any(|n| n.contains("missed its 200 ms deadline for step 1: policy hold")));
+}
+
+#[test]
+fn pause_policy_pauses_and_the_snapshot_says_so() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 100, TimeoutPolicy::Pause);
+    assert!(matches!(s.m.next(s.at(0)), Next::Wait(_)));
+    assert_eq!(s.m.next(s.at(100)), Next::Wait(super::machine::IDLE_WAIT));
+    assert_eq!(*s.m.run(), Run::Paused);
+    let r = s.ok(ControlRequest::new(ControlKind::Status));
+    assert_eq!((r.status.flags & FLAG_PAUSED, r.status.run_state), (FLAG_PAUSED, RunState::Paused as u32));
+}
+
+#[test]
+fn evict_removes_the_participant_and_with_none_left_the_server_holds() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 100, TimeoutPolicy::Evict);
+    s.m.next(s.at(0));
+    assert!(matches!(s.m.next(s.at(100)), Next::Wait(_)));
+    let notes = s.notes();
+    assert!(notes.iter().any(|n| n == "evicted lockstep client 5"), "{notes:?}");
+    assert!(notes.iter().any(|n| n.contains("no lockstep participant left")), "{notes:?}");
+    assert!(matches!(s.m.next(s.at(10_000)), Next::Wait(_)), "holds with no participant");
+    assert_eq!(s.ok(ControlRequest::new(ControlKind::Status)).status.participants, 0);
+    s.join(5, 100, TimeoutPolicy::Evict);
+    s.send(5, 1, 0, CommandKind::Done, U);
+    s.step(10_000);
+}
+
+#[test]
+fn abort_policy_stops_the_server_with_the_reason() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 100, TimeoutPolicy::Abort);
+    s.m.next(s.at(0));
+    s.m.next(s.at(100));
+    assert_eq!(s.m.exit(), Some(&Exit::Aborted("lockstep client 5 missed its 100 ms deadline for step 0".into())));
+    assert!(s.refused(ControlRequest::new(ControlKind::Resume)).contains("shutting down"));
+}
+
+#[test]
+fn the_snapshot_at_a_run_until_target_already_carries_paused() {
+    let mut s = sut(false, Pace::Fast, 100);
+    s.ok(ControlRequest::new(ControlKind::Pause));
+    assert_eq!(s.m.next(s.t0), Next::Wait(super::machine::IDLE_WAIT));
+    s.ok(ControlRequest::new(ControlKind::RunUntil).with_arg(3));
+    s.step(0);
+    s.step(0);
+    assert_eq!(s.last_published_flags() & FLAG_PAUSED, 0);
+    s.step(0);
+    assert_eq!(s.last_published_flags() & FLAG_PAUSED, FLAG_PAUSED, "step 3's snapshot says paused");
+    assert_eq!(*s.m.run(), Run::Paused);
+    let r = s.ok(ControlRequest::new(ControlKind::Step).with_arg(2));
+    assert_eq!((r.status.run_state, r.status.stop_at), (RunState::RunningTo as u32, 5));
+    s.run_to_end();
+    assert_eq!(s.m.world().step_index(), 5);
+}
+
+#[test]
+fn run_until_goes_past_the_finished_until_step_and_resume_does_not() {
+    let mut s = sut(false, Pace::Fast, 4);
+    s.run_to_end();
+    assert_eq!((s.m.world().step_index(), s.m.run()), (4, &Run::Finished));
+    assert_eq!(s.last_published_flags() & FLAG_FINISHED, FLAG_FINISHED, "the until step's snapshot says finished");
+    assert!(s.refused(ControlRequest::new(ControlKind::Resume)).contains("use step or run-until"));
+    assert!(s.refused(ControlRequest::new(ControlKind::RunUntil).with_arg(4)).contains("not after the current step 4"));
+    s.ok(ControlRequest::new(ControlKind::RunUntil).with_arg(7));
+    s.run_to_end();
+    assert_eq!((s.m.world().step_index(), s.m.run()), (7, &Run::Paused));
+    s.ok(ControlRequest::new(ControlKind::Resume));
+    s.step(0);
+    assert_eq!(s.m.run(), &Run::Finished, "past until, resume finishes after one step");
+}
+
+#[test]
+fn exit_at_until_stops_the_server() {
+    let mut settings = settings(false);
+    settings.exit_at_until = true;
+    let mut s = sut_with(settings, Pace::Fast, 3);
+    s.run_to_end();
+    assert_eq!(s.m.exit(), Some(&Exit::Until));
+}
+
+#[test]
+fn realtime_steps_at_absolute_deadlines_and_counts_overruns() {
+    // dt = 0.01 at factor 2: one step every 5 ms from the anchor.
+    let mut s = sut(false, Pace::Realtime(2.0), 100);
+    assert_eq!(s.m.next(s.at(1)), Next::Wait(Duration::from_millis(4)));
+    s.step(5);
+    assert_eq!(s.m.next(s.at(6)), Next::Wait(Duration::from_millis(4)), "due at 10 ms, not 5 ms after the last");
+    s.step(30);
+    assert_eq!(s.m.overruns(), 1, "more than one period late");
+}
+
+#[test]
+fn requests_that_say_nothing_valid_are_refused_with_the_fix() {
+    let mut s = sut(false, Pace::Fast, 100);
+    let mut save = ControlRequest::new(ControlKind::SaveState);
+    save.text[..6].copy_from_slice(b"/tmp/\xfe");
+    assert!(s.refused(save).starts_with("save-state: `text` is not valid UTF-8 (byte 5"));
+    assert!(s
+        .refused(ControlRequest { kind: 42, ..Default::default() })
+        .starts_with("unknown control request kind 42"));
+    assert!(s.refused(ControlRequest::new(ControlKind::SetPace).with_text("slow").unwrap()).contains("lockstep"));
+    assert!(s.refused(ControlRequest::new(ControlKind::Leave).with_client(8)).contains("not registered"));
+    let r = s.request(ControlRequest::new(ControlKind::Status), 0);
+    assert_eq!((r.ok, r.status.step, r.status.run_state), (1, 0, RunState::Running as u32), "state intact");
+}
+
+#[test]
+fn the_run_information_names_the_model() {
+    let mut s = sut(true, Pace::Fast, 100);
+    let info = s.ok(ControlRequest::new(ControlKind::Info)).info;
+    assert_eq!((info.n, info.dt, info.c_q, info.c_p, info.until_step), (6, 0.01, 5.0, 0.1, 100));
+    assert_eq!(info.target_law, sim_protocol::TargetLawKind::External as u32);
+    assert_eq!(info.law, sim_protocol::LawKind::Exact as u32);
+    assert_eq!(info.scenario(), "paper-complete-exact");
+    assert_eq!(info.snapshot_bytes, Limits::default().snapshot_bytes(6));
+}
