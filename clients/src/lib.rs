@@ -99,6 +99,14 @@ pub enum ClientError {
     /// The server went away while connected (no snapshot in time, or its ports broke).
     #[error("the server stopped, stalled or died: {0}")]
     ServerLost(String),
+    /// The server removed this client from lockstep (the evict policy).
+    #[error("evicted from lockstep at step {step}: missed the {deadline_ms} ms deadline (policy evict); the server goes on without this client")]
+    Evicted {
+        /// The step the server waited for.
+        step: u64,
+        /// This client's deadline.
+        deadline_ms: u64,
+    },
     /// A bad argument.
     #[error("{0}")]
     Invalid(String),
@@ -224,6 +232,12 @@ pub struct Connection {
     /// (epoch, step) of the last snapshot returned.
     last: Option<(u64, u64)>,
     missed: u64,
+    /// The lockstep deadline while joined.
+    lockstep: Option<Duration>,
+    /// Acks for this client received while looking for an eviction notice.
+    acks: Vec<CommandAck>,
+    /// The step at which the server evicted this client from lockstep.
+    evicted_at: Option<u64>,
 }
 
 impl Connection {
@@ -253,7 +267,18 @@ impl Connection {
                 }
             }
         };
-        let mut c = Connection { ports, node, client_id, seq: 0, info: RunInfo::default(), last: None, missed: 0 };
+        let mut c = Connection {
+            ports,
+            node,
+            client_id,
+            seq: 0,
+            info: RunInfo::default(),
+            last: None,
+            missed: 0,
+            lockstep: None,
+            acks: Vec::new(),
+            evicted_at: None,
+        };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
         if info.protocol_hash != sim_protocol::protocol_hash() || info.schema != sim_protocol::SCHEMA_VERSION {
@@ -340,16 +365,20 @@ impl Connection {
 
     /// Joins lockstep: the server then waits for this client's command (or "done") every step.
     pub fn join(&mut self, deadline: Duration, policy: Policy) -> Result<ControlResponse, ClientError> {
-        let mut req = ControlRequest::new(ControlKind::Join)
-            .with_arg(deadline.as_millis().max(1) as u64)
-            .with_client(self.client_id);
+        let deadline_ms = deadline.as_millis().max(1) as u64;
+        let mut req = ControlRequest::new(ControlKind::Join).with_arg(deadline_ms).with_client(self.client_id);
         req.policy = policy as u32;
-        self.control_ok(req, "join")
+        let resp = self.control_ok(req, "join")?;
+        self.lockstep = Some(Duration::from_millis(deadline_ms));
+        self.evicted_at = None;
+        Ok(resp)
     }
 
     /// Leaves lockstep.
     pub fn leave(&mut self) -> Result<ControlResponse, ClientError> {
-        self.control_ok(ControlRequest::new(ControlKind::Leave).with_client(self.client_id), "leave")
+        let resp = self.control_ok(ControlRequest::new(ControlKind::Leave).with_client(self.client_id), "leave")?;
+        self.lockstep = None;
+        Ok(resp)
     }
 
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned.
@@ -376,6 +405,7 @@ impl Connection {
                     return Ok(s);
                 }
             }
+            self.check_evicted()?;
             let left = timeout
                 .checked_sub(start.elapsed())
                 .ok_or(ClientError::Timeout { what: "snapshot", waited: timeout })?;
@@ -413,15 +443,40 @@ impl Connection {
         Ok(self.seq)
     }
 
-    /// Acknowledgements for this client that have arrived.
+    /// Acknowledgements of this client's commands that have arrived (an eviction notice is kept
+    /// apart: see [`ClientError::Evicted`]).
     pub fn acks(&mut self) -> Result<Vec<CommandAck>, ClientError> {
-        let mut out = Vec::new();
+        self.poll_acks()?;
+        Ok(std::mem::take(&mut self.acks))
+    }
+
+    /// Moves the acks that arrived for this client into `self.acks`, noting an eviction.
+    fn poll_acks(&mut self) -> Result<(), ClientError> {
         while let Some(sample) = self.ports.acks.receive().map_err(ipc("receive ack"))? {
-            if sample.payload().client_id == self.client_id {
-                out.push(*sample.payload());
+            let ack = *sample.payload();
+            if ack.client_id != self.client_id || self.client_id == 0 {
+                continue;
+            }
+            if ack.status == AckStatus::Evicted as u32 {
+                self.evicted_at = Some(ack.step);
+            } else {
+                self.acks.push(ack);
             }
         }
-        Ok(out)
+        Ok(())
+    }
+
+    /// [`ClientError::Evicted`] once the server has evicted this lockstep participant.
+    fn check_evicted(&mut self) -> Result<(), ClientError> {
+        let Some(deadline) = self.lockstep else { return Ok(()) };
+        self.poll_acks()?;
+        match self.evicted_at {
+            Some(step) => {
+                self.lockstep = None;
+                Err(ClientError::Evicted { step, deadline_ms: deadline.as_millis() as u64 })
+            }
+            None => Ok(()),
+        }
     }
 
     /// Waits for the ack of `seq`, keeping the others that arrive meanwhile in `seen`.

@@ -36,6 +36,9 @@ wire_enum! {
         BadKind = 8 => "bad-kind", "unknown command kind",
         /// The sequence number is not above the client's last accepted one.
         StaleSeq = 9 => "stale-seq", "sequence number not above the last accepted one",
+        /// Not the answer to a command: a notice that the server removed this client from
+        /// lockstep (evict policy) at `step`; `seq` is 0.
+        Evicted = 10 => "evicted", "evicted from lockstep: it missed its deadline (policy evict); join again to go on",
     }
 }
 

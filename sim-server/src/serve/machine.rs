@@ -395,6 +395,17 @@ impl Machine {
                 if let Some(c) = self.clients.get_mut(id) {
                     c.lockstep = None;
                 }
+                // Tell the client, so that it reports its eviction rather than a silent server.
+                let notice = sim_protocol::CommandAck {
+                    client_id: id,
+                    seq: 0,
+                    apply_at_step: k,
+                    step: k,
+                    send_ns: 0,
+                    status: AckStatus::Evicted as u32,
+                    _pad: 0,
+                };
+                self.effects.push(Effect::Ack(notice));
                 self.note(format!("evicted lockstep client {id}"));
                 if self.clients.participants().next().is_none() {
                     self.note("no lockstep participant left: the server holds until one joins".into());

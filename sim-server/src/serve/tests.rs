@@ -270,6 +270,8 @@ fn evict_removes_the_participant_and_with_none_left_the_server_holds() {
     s.join(5, 100, TimeoutPolicy::Evict);
     s.m.next(s.at(0));
     assert!(matches!(s.m.next(s.at(100)), Next::Wait(_)));
+    let notice = acks(&s.drain());
+    assert_eq!((notice.len(), status(&notice[0]), notice[0].client_id, notice[0].step), (1, AckStatus::Evicted, 5, 0));
     let notes = s.notes();
     assert!(notes.iter().any(|n| n == "evicted lockstep client 5"), "{notes:?}");
     assert!(notes.iter().any(|n| n.contains("no lockstep participant left")), "{notes:?}");
