@@ -199,12 +199,44 @@ pub enum ScenarioError {
     /// A bad model parameter.
     #[error(transparent)]
     Params(#[from] ParamsError),
-    /// Bad initial data.
+    /// Bad initial data (its message is part of this one, so it is not also a `source`).
     #[error("initial data: {0}")]
-    State(#[from] StateError),
+    State(StateError),
     /// Bad run settings.
     #[error(transparent)]
     World(#[from] WorldError),
+    /// More agents than the memory the caller allows can hold.
+    #[error("{n} agents need about {} of memory, and {} is available: use fewer agents (random.n or [data])", gib(*needed), gib(*available))]
+    TooLarge {
+        /// The number of agents.
+        n: u64,
+        /// The estimate of [`memory_estimate`].
+        needed: u64,
+        /// The caller's budget.
+        available: u64,
+    },
+}
+
+impl From<StateError> for ScenarioError {
+    fn from(e: StateError) -> Self {
+        ScenarioError::State(e)
+    }
+}
+
+fn gib(bytes: u64) -> String {
+    format!("{:.1} GiB", bytes as f64 / (1u64 << 30) as f64)
+}
+
+/// Bytes per agent at a run's peak, as measured with the stage schedule at N = 10⁶ (245 B: the
+/// scenario's initial state, the world's state, the RK4 buffers and scratch), rounded up.
+const BYTES_PER_AGENT: u64 = 256;
+/// What a run needs beside its agents (code, threads, buffers of fixed size), rounded up.
+const BYTES_BESIDE_AGENTS: u64 = 64 << 20;
+
+/// The memory a run of `n` agents needs at its peak, about, in bytes; what
+/// [`Scenario::parse_within`] checks before it allocates anything per agent.
+pub fn memory_estimate(n: u64) -> u64 {
+    n.saturating_mul(BYTES_PER_AGENT).saturating_add(BYTES_BESIDE_AGENTS)
 }
 
 /// A validated scenario: everything a run needs, nothing read from raw keys afterwards.
@@ -273,6 +305,17 @@ pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<
 impl Scenario {
     /// Parses a scenario, applies `--set` overrides, and validates everything.
     pub fn parse(text: &str, overrides: &[String], init: Option<ExternalInit>) -> Result<Self, ScenarioError> {
+        Self::parse_within(text, overrides, init, u64::MAX)
+    }
+
+    /// [`Scenario::parse`], refusing with [`ScenarioError::TooLarge`] (before allocating the
+    /// agents) a scenario whose [`memory_estimate`] exceeds `memory` bytes.
+    pub fn parse_within(
+        text: &str,
+        overrides: &[String],
+        init: Option<ExternalInit>,
+        memory: u64,
+    ) -> Result<Self, ScenarioError> {
         let syntax = |e: toml::de::Error| ScenarioError::Syntax(e.to_string());
         let mut table: toml::Table = toml::from_str(text).map_err(syntax)?;
         apply_overrides(&mut table, overrides)?;
@@ -284,6 +327,16 @@ impl Scenario {
         } else {
             toml::from_str(&toml).map_err(|e| ScenarioError::Syntax(format!("after --set: {e}")))?
         };
+        let n = match (&init, &file.data, &file.random) {
+            (Some(ext), _, _) => ext.agents.len() as u64,
+            (None, Some(d), _) => d.q.len() as u64,
+            (None, None, Some(r)) => r.n as u64,
+            (None, None, None) => 0,
+        };
+        let needed = memory_estimate(n);
+        if needed > memory {
+            return Err(ScenarioError::TooLarge { n, needed, available: memory });
+        }
         Self::from_file(file, toml, init)
     }
 

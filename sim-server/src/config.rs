@@ -59,8 +59,8 @@ impl ScenarioArgs {
         if self.threads == 0 {
             anyhow::bail!("--threads must be at least 1");
         }
-        let mut sc =
-            Scenario::parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))?;
+        let mut sc = Scenario::parse_within(&text, &overrides, init, crate::memory::available())
+            .with_context(|| format!("scenario `{}`", self.scenario))?;
         sc.step.threads = self.threads;
         sc.step.vector_unit = VectorUnit::parse_choice(&self.vector_unit)
             .and_then(|u| u.map(VectorUnit::check).transpose())

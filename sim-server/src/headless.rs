@@ -73,7 +73,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let initial = Metrics::of(&spec, world.state());
     let prediction = Prediction::new(&spec, initial.energy);
     let mut samples: Vec<(f64, f64)> = Vec::new();
-    let mut progress = Progress::new(sc.until_step - start, args.quiet);
+    let mut progress = Progress::new(sc.until_step - start, world.model().n(), args.quiet);
 
     let mut record = |world: &World, samples: &mut Vec<(f64, f64)>| -> Result<Metrics> {
         let (step, t) = (world.step_index(), world.time());

@@ -4,6 +4,7 @@
 mod config;
 mod headless;
 mod journal;
+mod memory;
 mod pace;
 mod progress;
 mod replay;

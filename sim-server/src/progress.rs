@@ -1,39 +1,43 @@
-//! A progress bar on stderr, drawn only when stderr is a terminal and the run is long.
+//! The progress bar of long runs (indicatif, as in cargo-style tools): steps, the integration
+//! rate in agent-steps/s and the time left, on stderr, only when stderr is a terminal.
 
-use std::io::{IsTerminal, Write};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
-/// Draws `[#####     ] 42%` on stderr at most a hundred times per run.
+/// A bar for one run.
 pub struct Progress {
-    total: u64,
-    shown: Option<u64>,
-    enabled: bool,
+    bar: Option<ProgressBar>,
 }
 
 impl Progress {
-    /// A bar for `total` steps; `quiet` turns it off.
-    pub fn new(total: u64, quiet: bool) -> Self {
-        let enabled = !quiet && total >= 10_000 && std::io::stderr().is_terminal();
-        Progress { total, shown: None, enabled }
+    /// A bar for `total` steps of `agents` agents; `quiet` or a short run turns it off.
+    pub fn new(total: u64, agents: usize, quiet: bool) -> Self {
+        if quiet || total < 10_000 {
+            return Progress { bar: None };
+        }
+        // `stderr()` draws nothing when stderr is not a terminal (a log file, a test).
+        let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+        let agents = agents as f64;
+        let style = ProgressStyle::with_template("{bar:30} {percent:>3}%  step {pos}/{len}  {rate}  ETA {eta}")
+            .expect("a valid template")
+            .with_key("rate", move |s: &ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:.3e} agent-steps/s", s.per_sec() * agents);
+            })
+            .progress_chars("█▉▊▋▌▍▎▏ ");
+        bar.set_style(style);
+        Progress { bar: Some(bar) }
     }
 
     /// Reports `done` steps.
     pub fn update(&mut self, done: u64) {
-        if !self.enabled {
-            return;
+        if let Some(bar) = &self.bar {
+            bar.set_position(done);
         }
-        let pct = done * 100 / self.total.max(1);
-        if self.shown == Some(pct) {
-            return;
-        }
-        self.shown = Some(pct);
-        let filled = (pct / 4) as usize;
-        let _ = write!(std::io::stderr(), "\r[{}{}] {pct:3}%", "#".repeat(filled), " ".repeat(25 - filled));
     }
 
     /// Clears the bar.
     pub fn finish(&mut self) {
-        if self.enabled && self.shown.is_some() {
-            let _ = write!(std::io::stderr(), "\r{}\r", " ".repeat(32));
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
         }
     }
 }

@@ -110,6 +110,8 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     let extra: Vec<String> = if external { vec!["target_law=\"external\"".into()] } else { vec![] };
     let sc = args.scenario.load(&extra)?;
     let limits = Limits { max_subscribers: args.max_subscribers };
+    let n = sc.model.n();
+    crate::memory::check_shared(limits.snapshot_bytes(n), n, limits.max_subscribers)?;
     let instance = Instance::new(&args.instance, args.prefix.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let stale = remove_stale_nodes(&instance.config)?;
     if stale > 0 {
