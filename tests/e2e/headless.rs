@@ -154,6 +154,36 @@ fn bad_set_values_fail_with_a_message_naming_the_key() {
 }
 
 #[test]
+fn sizes_that_cannot_fit_are_refused_with_the_figures_not_an_abort() {
+    for n in ["100000000000", "200000000"] {
+        let set = format!("random.n={n}");
+        for cmd in [vec!["run"], vec!["serve", "--prefix", "st_toolarge_"]] {
+            let mut args = cmd.clone();
+            args.extend(["--scenario", "large-random", "--set", &set]);
+            let out = sim_server(&args);
+            let err = stderr(&out);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+            assert!(err.contains(&format!("{n} agents need about")) && err.contains("GiB is available"), "{err}");
+            assert!(!err.contains("panicked") && !err.contains("memory allocation"), "{err}");
+        }
+    }
+    // The snapshot service is checked against /dev/shm before anything is created.
+    let out = sim_server(&[
+        "serve",
+        "--scenario",
+        "large-random",
+        "--set",
+        "random.n=20000000",
+        "--max-subscribers",
+        "1000",
+        "--prefix",
+        "st_toolarge_",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("of shared memory for 1000000 agents and --max-subscribers 400"), "{}", stderr(&out));
+}
+
+#[test]
 fn the_vector_unit_is_reported_and_a_bad_one_is_named() {
     let out = sim_server(&["run", "--scenario", "paper-complete-exact", "--until", "1", "--vector-unit", "baseline"]);
     assert!(out.status.success(), "{}", stderr(&out));
