@@ -173,9 +173,9 @@ fn sizes_that_cannot_fit_are_refused_with_the_figures_not_an_abort() {
         "--scenario",
         "large-random",
         "--set",
-        "random.n=20000000",
+        "random.n=1000000",
         "--max-subscribers",
-        "1000",
+        "400",
         "--prefix",
         "st_toolarge_",
     ]);
