@@ -96,6 +96,22 @@ impl ChildGuard {
         assert!(status.is_ok_and(|s| s.success()), "kill -{sig} {}", self.name);
     }
 
+    /// The process state letter of `/proc/<pid>/stat` (`T`: stopped, `S`: sleeping, `R`: running).
+    pub fn proc_state(&self) -> char {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).unwrap_or_default();
+        // The state follows the command name in parentheses, which may itself hold spaces.
+        stat.rsplit_once(") ").and_then(|(_, rest)| rest.chars().next()).unwrap_or('?')
+    }
+
+    /// Waits until the process state is `state` (a watchdog of `limit`).
+    pub fn wait_state(&self, state: char, limit: Duration) {
+        let start = Instant::now();
+        while self.proc_state() != state {
+            assert!(start.elapsed() < limit, "watchdog: {} not in state {state} (is {})", self.name, self.proc_state());
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// Waits for the exit, killing the child after `limit` (a watchdog).
     pub fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
         let start = Instant::now();

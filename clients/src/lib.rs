@@ -22,7 +22,7 @@
 
 use sim_protocol::iceoryx2::port::client::Client as RrClient;
 use sim_protocol::iceoryx2::port::listener::Listener;
-use sim_protocol::iceoryx2::port::listener::ListenerCreateError;
+use sim_protocol::iceoryx2::port::listener::{ListenerCreateError, ListenerWaitError};
 use sim_protocol::iceoryx2::port::notifier::Notifier;
 use sim_protocol::iceoryx2::port::notifier::NotifierCreateError;
 use sim_protocol::iceoryx2::port::publisher::Publisher;
@@ -107,6 +107,9 @@ pub enum ClientError {
         /// This client's deadline.
         deadline_ms: u64,
     },
+    /// SIGINT or SIGTERM (or SIGHUP) asked this process to stop.
+    #[error("stopped by {}", sim_protocol::signals::name(*.0))]
+    Terminated(i32),
     /// A bad argument.
     #[error("{0}")]
     Invalid(String),
@@ -257,7 +260,10 @@ impl Connection {
             match Ports::open(&node, &inst) {
                 Ok(ports) => break ports,
                 Err(OpenError::Final(e)) => return Err(e),
-                Err(OpenError::Absent) if start.elapsed() < timeout => std::thread::sleep(Duration::from_millis(20)),
+                Err(OpenError::Absent) if start.elapsed() < timeout => {
+                    terminated()?;
+                    std::thread::sleep(Duration::from_millis(20))
+                }
                 Err(OpenError::Absent) => {
                     return Err(ClientError::NotFound {
                         instance: instance.to_string(),
@@ -338,6 +344,7 @@ impl Connection {
             if start.elapsed() > timeout {
                 return Err(ClientError::Timeout { what: "control response", waited: timeout });
             }
+            terminated()?;
             std::thread::sleep(Duration::from_micros(50));
         }
     }
@@ -409,10 +416,13 @@ impl Connection {
             let left = timeout
                 .checked_sub(start.elapsed())
                 .ok_or(ClientError::Timeout { what: "snapshot", waited: timeout })?;
-            self.ports
-                .snapshot_event
-                .timed_wait(|_| {}, left.min(Duration::from_millis(100)))
-                .map_err(ipc("wait for snapshot"))?;
+            terminated()?;
+            match self.ports.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {
+                // A signal interrupted the wait (SIGCONT after Ctrl-Z, SIGWINCH, …): not a
+                // reason to stop; the loop looks for a termination request and waits on.
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(ipc("wait for snapshot")(e)),
+            }
         }
     }
 
@@ -496,8 +506,17 @@ impl Connection {
             if start.elapsed() > timeout {
                 return Err(ClientError::Timeout { what: "command ack", waited: timeout });
             }
+            terminated()?;
             std::thread::sleep(Duration::from_micros(50));
         }
+    }
+}
+
+/// [`ClientError::Terminated`] once SIGINT or SIGTERM (see [`sim_protocol::signals`]) arrived.
+pub fn terminated() -> Result<(), ClientError> {
+    match sim_protocol::signals::termination() {
+        Some(signal) => Err(ClientError::Terminated(signal)),
+        None => Ok(()),
     }
 }
 
@@ -517,6 +536,12 @@ pub fn exit_with(program: &str, result: anyhow::Result<std::process::ExitCode>) 
     match result {
         Ok(code) => code,
         Err(err) => {
+            // A termination request is a clean stop (the ports are released by now): say so and
+            // exit as shells report a signal, 128 + its number.
+            if let Some(ClientError::Terminated(signal)) = err.chain().find_map(|e| e.downcast_ref::<ClientError>()) {
+                eprintln!("{program}: {err:#}");
+                return std::process::ExitCode::from(128 + *signal as u8);
+            }
             eprintln!("{program}: error: {err:#}");
             std::process::ExitCode::from(2)
         }

@@ -6,3 +6,5 @@ mod headless;
 mod serve;
 // Server and client processes together: the paper's claims, determinism, faults, figures.
 mod processes;
+// Faults a user causes: job control, stray signals, eviction, the soak.
+mod faults;

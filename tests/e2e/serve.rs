@@ -333,7 +333,7 @@ fn sigterm_shuts_down_cleanly_and_flushes_the_journal() {
     drop(conn);
     served.server.signal(15);
     let journal = served.stopped();
-    assert!(journal.trim_end().ends_with("exit: signal"), "journal tail: {}", &journal[journal.len() - 200..]);
+    assert!(journal.trim_end().ends_with("exit: signal SIGTERM"), "journal tail: {}", &journal[journal.len() - 200..]);
 }
 
 #[test]

@@ -91,6 +91,8 @@ fn read_schedule(path: &PathBuf) -> Result<Vec<(f64, [f64; 3])>> {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
+    // Ctrl-C, SIGTERM or a closed terminal end it cleanly; Ctrl-Z and `fg` only pause it.
+    sim_client::sim_protocol::signals::install(true);
     let mut conn = cli.connect.connect(cli.id)?;
     let law = match cli.law.as_str() {
         "paper" => Law::Periodic(cli.a.unwrap_or(conn.info().target_a)),

@@ -50,6 +50,8 @@ fn summary(name: &str, h: &Histogram<u64>, json: &mut String) -> String {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
+    // Ctrl-C, SIGTERM or a closed terminal end it cleanly; Ctrl-Z and `fg` only pause it.
+    sim_client::sim_protocol::signals::install(true);
     let mut conn = cli.connect.connect(cli.id)?;
     let info = *conn.info();
     if conn.status()?.pace != sim_protocol::PaceKind::Lockstep as u32 {

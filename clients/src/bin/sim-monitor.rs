@@ -64,6 +64,8 @@ impl Recorder {
 
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
+    // Ctrl-C, SIGTERM or a closed terminal end it cleanly; Ctrl-Z and `fg` only pause it.
+    sim_client::sim_protocol::signals::install(true);
     let (t0, t1) = cli
         .fit_window
         .split_once(',')

@@ -12,6 +12,7 @@
 //! - [`layout`]: the layout as data, and [`protocol_hash`], the fingerprint clients compare.
 //! - [`services`]: the instance's service names and the builders every side uses, so QoS can
 //!   never disagree.
+//! - [`signals`]: SIGINT/SIGTERM as termination requests, apart from interrupted waits.
 //!
 //! Services of an instance `I` (every name starts with `spheretrack/I/`):
 //!
@@ -28,6 +29,7 @@ pub mod codes;
 pub mod decode;
 pub mod layout;
 pub mod services;
+pub mod signals;
 pub mod types;
 
 pub use codes::*;

@@ -87,7 +87,12 @@ impl Instance {
     /// A node of this instance's config.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, Box<dyn std::error::Error + Send + Sync>> {
         let node_name = NodeName::new(name).map_err(|e| BadName(format!("node name `{name}`: {e:?}")))?;
-        Ok(NodeBuilder::new().name(&node_name).config(&self.config).create::<ipc::Service>()?)
+        // Signals are handled by `crate::signals`, not by iceoryx2 (see there why).
+        Ok(NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()?)
     }
 }
 

@@ -26,8 +26,8 @@ pub(super) const IDLE_WAIT: Duration = Duration::from_millis(50);
 /// Why the server stops.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum Exit {
-    /// SIGINT or SIGTERM.
-    Signal,
+    /// SIGINT or SIGTERM (the signal number).
+    Signal(i32),
     /// A shutdown request.
     Requested,
     /// `--until` with `--exit-at-until`.

@@ -26,7 +26,6 @@ use anyhow::{bail, Result};
 use sim_core::Metrics;
 use sim_protocol::iceoryx2::port::update_connections::UpdateConnections;
 use sim_protocol::iceoryx2::prelude::*;
-use sim_protocol::iceoryx2::waitset::WaitSetRunResult;
 use sim_protocol::{AgentState, Instance, Limits};
 use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
@@ -97,6 +96,7 @@ const HOUSEKEEPING: Duration = Duration::from_millis(20);
 /// `--exit-at-until`.
 pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     let _trace = init_tracing(args.trace_chrome.as_deref());
+    sim_protocol::signals::install(false);
     if !(args.max_u.is_finite() && args.max_u > 0.0) {
         bail!("--max-u must be a number > 0, got {}", args.max_u);
     }
@@ -120,6 +120,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     let world = requests::fresh_world(&sc)?;
     let ports = Ports::open(&instance, world.model().n(), limits)?;
     let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("cannot create the wait set: {e:?}"))?;
     let _wake_guard = waitset
@@ -167,6 +168,11 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
 
     let mut housekeeping = Instant::now();
     while m.exit().is_none() {
+        // Only SIGINT and SIGTERM end the server; any other signal merely interrupted a wait.
+        if let Some(signal) = sim_protocol::signals::termination() {
+            m.stop(Exit::Signal(signal));
+            break;
+        }
         io.take_events(&mut m);
         if m.exit().is_some() {
             break;
@@ -177,9 +183,6 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
                 io.carry_out(&mut m);
                 if housekeeping.elapsed() >= HOUSEKEEPING {
                     housekeeping = Instant::now();
-                    if io.ports.node.wait(Duration::ZERO).is_err() {
-                        m.stop(Exit::Signal);
-                    }
                     cleanup_dead(io.ports);
                 }
             }
@@ -205,10 +208,10 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
                     },
                     timeout,
                 );
-                match result {
-                    Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => m.stop(Exit::Signal),
-                    Ok(_) => {}
-                    Err(e) => warn!("wait failed: {e:?}"),
+                // An interrupted wait (SIGCONT after Ctrl-Z, SIGUSR1, …) is simply over; the loop
+                // looks for a termination request first thing.
+                if let Err(e) = result {
+                    warn!("wait failed: {e:?}");
                 }
                 if housekeeping.elapsed() >= machine::IDLE_WAIT * 20 {
                     housekeeping = Instant::now();
@@ -218,9 +221,9 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         }
     }
 
-    let exit = m.exit().cloned().unwrap_or(Exit::Signal);
+    let exit = m.exit().cloned().expect("the loop ends only when the machine stops");
     let reason = match &exit {
-        Exit::Signal => "signal".to_string(),
+        Exit::Signal(s) => format!("signal {}", sim_protocol::signals::name(*s)),
         Exit::Requested => "shutdown request".to_string(),
         Exit::Until => "--until reached".to_string(),
         Exit::Aborted(why) => format!("abort: {why}"),

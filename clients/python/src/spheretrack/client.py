@@ -1,0 +1,1032 @@
+"""The client: connect to a ``sim-server serve``, receive snapshots as zero-copy NumPy views,
+send commands, read acks, send control requests, take part in lockstep.
+
+It mirrors the Rust client library ``sim_client`` (``clients/src/lib.rs``) and PROTOCOL.md, and
+works around three problems of the iceoryx2 0.10.0 Python binding:
+
+- ``Sample.payload().len()`` counts bytes for a slice of structs (iceoryx2 #1533): the agent
+  count is taken from the header (``SnapshotHeader.n``, checked against the sample's
+  ``number_of_elements``), never from ``len()``.
+- ``Node`` has no ``delete()``, and a node whose ports are still alive when the interpreter
+  tears down can be left behind as a dead node with its files (iceoryx2 #1971). :meth:`Client.close`
+  (also run by ``with``, by garbage collection and at interpreter exit, through
+  ``weakref.finalize``) releases the held sample, deletes every port, then the services, then
+  drops the node.
+- Touching a released ``Sample`` aborts the process (a Rust panic in the binding). Snapshots
+  keep their own released flag and raise :class:`~spheretrack.errors.ReleasedError` instead.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import math
+import os
+import time
+import weakref
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+import iceoryx2 as iox2
+import numpy as np
+
+from . import _wire as w
+from .errors import (
+    ClosedError,
+    Evicted,
+    Full,
+    Incompatible,
+    IpcError,
+    NotFound,
+    Refused,
+    ReleasedError,
+    ServerLost,
+    SpheretrackError,
+    Timeout,
+)
+
+__all__ = [
+    "Ack",
+    "Client",
+    "Reply",
+    "RunInfo",
+    "RunStatus",
+    "Snapshot",
+    "connect",
+]
+
+DEFAULT_PREFIX = "iox2_"
+SERVER_NODE_NAME = "sim-server"
+
+# How often a long wait checks whether the server's process is still alive, in seconds.
+_LIVENESS_PERIOD = 0.5
+# iceoryx2 errors (their ``args[0]`` is the Rust variant's name) that mean "no server yet".
+_ABSENT = {"DoesNotExist", "HangsInCreation", "IsMarkedForDestruction"}
+_U64 = 0xFFFFFFFFFFFFFFFF
+
+
+def _monotonic_ns() -> int:
+    """CLOCK_MONOTONIC in ns, the clock of ``publish_ns`` and ``send_ns``."""
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+
+def _variant(e: BaseException) -> str:
+    """The iceoryx2 error variant of a binding exception (``'DoesNotExist'``)."""
+    return str(e.args[0]) if e.args else type(e).__name__
+
+
+def _copy(struct_type: type[w._Wire], address: int) -> Any:
+    """A private copy of the wire struct at ``address``."""
+    out = struct_type()
+    ctypes.memmove(ctypes.addressof(out), address, ctypes.sizeof(struct_type))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Typed values
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What the server runs (PROTOCOL.md ``RunInfo``): enough to rebuild the model. It changes
+    only when the server restarts."""
+
+    n: int
+    dt: float
+    start_step: int
+    until_step: int
+    model: w.ModelKind
+    law: w.LawKind
+    cooperation: w.CooperationKind
+    target_law: w.TargetLawKind
+    sigma: float
+    beta: float
+    c_q: float
+    c_p: float
+    psi: float
+    k0: float
+    target_a: float
+    target_u: tuple[float, float, float]
+    max_u: float
+    max_subscribers: int
+    snapshot_bytes: int
+    scenario: str
+
+    @classmethod
+    def from_wire(cls, i: w.RunInfo) -> RunInfo:
+        """From the wire struct."""
+        return cls(
+            n=i.n,
+            dt=i.dt,
+            start_step=i.start_step,
+            until_step=i.until_step,
+            model=w.ModelKind(i.model),
+            law=w.LawKind(i.law),
+            cooperation=w.CooperationKind(i.cooperation),
+            target_law=w.TargetLawKind(i.target_law),
+            sigma=i.sigma,
+            beta=i.beta,
+            c_q=i.c_q,
+            c_p=i.c_p,
+            psi=i.psi,
+            k0=i.k0,
+            target_a=i.target_a,
+            target_u=(i.target_u[0], i.target_u[1], i.target_u[2]),
+            max_u=i.max_u,
+            max_subscribers=i.max_subscribers,
+            snapshot_bytes=i.snapshot_bytes,
+            scenario=w.decode_text(i.scenario),
+        )
+
+    @property
+    def external_target(self) -> bool:
+        """Whether the target is driven by commands (``--target-control external``)."""
+        return self.target_law is w.TargetLawKind.EXTERNAL
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """What the server is doing (PROTOCOL.md ``RunStatus``), after the request it answered."""
+
+    step: int
+    t: float
+    state_hash: int
+    epoch: int
+    flags: w.Flag
+    run_state: w.RunState
+    stop_at: int
+    pace: w.PaceKind
+    pace_factor: float
+    overruns: int
+    clients: int
+    participants: int
+    waiting_for: int
+
+    @classmethod
+    def from_wire(cls, s: w.RunStatus) -> RunStatus:
+        """From the wire struct."""
+        return cls(
+            step=s.step,
+            t=s.t,
+            state_hash=s.state_hash,
+            epoch=s.epoch,
+            flags=w.Flag(s.flags),
+            run_state=w.RunState(s.run_state),
+            stop_at=s.stop_at,
+            pace=w.PaceKind(s.pace),
+            pace_factor=s.pace_factor,
+            overruns=s.overruns,
+            clients=s.clients,
+            participants=s.participants,
+            waiting_for=s.waiting_for,
+        )
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The answer to a control request that was carried out."""
+
+    #: The server's confirmation, for people (``paused at step K``).
+    message: str
+    #: The status after the request.
+    status: RunStatus
+
+
+@dataclass(frozen=True, repr=False)
+class Ack:
+    """The server's answer to one command. Match it to the command by ``seq``."""
+
+    client_id: int
+    seq: int
+    apply_at_step: int
+    #: Applied or superseded: that step; refused on arrival: the server's step then.
+    step: int
+    send_ns: int
+    status: w.AckStatus
+
+    @property
+    def reason(self) -> str:
+        """What the status means, for people."""
+        return self.status.reason
+
+    @property
+    def applied(self) -> bool:
+        """Whether the command was applied."""
+        return self.status is w.AckStatus.APPLIED
+
+    def __repr__(self) -> str:
+        return (
+            f"Ack(seq={self.seq}, apply_at_step={self.apply_at_step}, step={self.step}, "
+            f"status={self.status.wire_name}, reason={self.reason!r})"
+        )
+
+    @classmethod
+    def from_wire(cls, a: w.CommandAck) -> Ack:
+        """From the wire struct."""
+        return cls(a.client_id, a.seq, a.apply_at_step, a.step, a.send_ns, w.AckStatus(a.status))
+
+
+# --------------------------------------------------------------------------------------------
+# Snapshots
+
+
+class Snapshot:
+    """One snapshot. ``agents`` is a **read-only NumPy view of the shared-memory sample**, shape
+    ``(N, 6)`` float64 (each row q then p), without a copy; ``q`` and ``p`` are views of its
+    columns. The header fields are copied (432 bytes) and stay readable after release.
+
+    The sample stays borrowed until :meth:`release`, the end of a ``with`` block, the client's
+    next :meth:`Client.snapshot` or :meth:`Client.close`. After that ``agents``, ``q`` and ``p``
+    raise :class:`~spheretrack.errors.ReleasedError`; arrays taken from them before must not be
+    used any more (the memory then holds other steps). :meth:`copy` detaches the data.
+    """
+
+    __slots__ = ("_header", "_sample", "_agents", "received_ns", "__weakref__")
+
+    def __init__(self, header: w.SnapshotHeader, agents: np.ndarray, sample: Any, received_ns: int) -> None:
+        self._header = header
+        self._agents: np.ndarray | None = agents
+        self._sample = sample
+        #: CLOCK_MONOTONIC at receipt, ns (compare with ``publish_ns``).
+        self.received_ns = received_ns
+
+    # -- the view -------------------------------------------------------------------------
+
+    @property
+    def agents(self) -> np.ndarray:
+        """The agents as an ``(N, 6)`` read-only float64 array: columns q.x, q.y, q.z, p.x,
+        p.y, p.z. A view of shared memory unless this snapshot is a :meth:`copy`."""
+        if self._agents is None:
+            raise ReleasedError(self._header.step)
+        return self._agents
+
+    @property
+    def q(self) -> np.ndarray:
+        """The agents' positions, ``(N, 3)``, a view of ``agents[:, 0:3]``."""
+        return self.agents[:, 0:3]
+
+    @property
+    def p(self) -> np.ndarray:
+        """The agents' velocities, ``(N, 3)``, a view of ``agents[:, 3:6]``."""
+        return self.agents[:, 3:6]
+
+    @property
+    def released(self) -> bool:
+        """Whether the data are gone (only a borrowed snapshot can be released)."""
+        return self._agents is None
+
+    @property
+    def borrowed(self) -> bool:
+        """Whether this snapshot still holds its shared-memory sample."""
+        return self._sample is not None
+
+    def release(self) -> None:
+        """Returns the sample to the server. Idempotent; a no-op for a copy."""
+        sample, self._sample = self._sample, None
+        if sample is not None:
+            self._agents = None
+            sample.delete()
+
+    def copy(self) -> Snapshot:
+        """An owned snapshot: the agents copied out of shared memory (``release`` is a no-op)."""
+        agents = np.array(self.agents, dtype=np.float64, copy=True)
+        agents.flags.writeable = False
+        header = w.SnapshotHeader.from_buffer_copy(self._header)
+        return Snapshot(header, agents, None, self.received_ns)
+
+    def __enter__(self) -> Snapshot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    # -- the header -----------------------------------------------------------------------
+
+    @property
+    def header(self) -> w.SnapshotHeader:
+        """The wire header (a private copy)."""
+        return self._header
+
+    @property
+    def step(self) -> int:
+        """k: the state is at t = k·dt."""
+        return int(self._header.step)
+
+    @property
+    def t(self) -> float:
+        """k·dt, model time."""
+        return float(self._header.t)
+
+    @property
+    def dt(self) -> float:
+        """The fixed step."""
+        return float(self._header.dt)
+
+    @property
+    def n(self) -> int:
+        """N, the number of agents (from the header, never from ``payload().len()``)."""
+        return int(self._header.n)
+
+    @property
+    def state_hash(self) -> int:
+        """The server's state hash of this state (recompute it with :func:`spheretrack.state_hash`)."""
+        return int(self._header.state_hash)
+
+    @property
+    def flags(self) -> w.Flag:
+        """The ``Flag`` bits."""
+        return w.Flag(self._header.flags)
+
+    @property
+    def epoch(self) -> int:
+        """Resets and restores so far; a new epoch is a discontinuity."""
+        return int(self._header.epoch)
+
+    @property
+    def publish_ns(self) -> int:
+        """CLOCK_MONOTONIC at publish, ns."""
+        return int(self._header.publish_ns)
+
+    @property
+    def target_q(self) -> np.ndarray:
+        """The target's position q_γ, shape (3,)."""
+        return np.array(self._header.target_q, dtype=np.float64)
+
+    @property
+    def target_p(self) -> np.ndarray:
+        """The target's velocity p_γ, shape (3,)."""
+        return np.array(self._header.target_p, dtype=np.float64)
+
+    @property
+    def u(self) -> np.ndarray:
+        """u_γ held over the step that led here (external target), or the built-in law's u_γ at t."""
+        return np.array(self._header.u, dtype=np.float64)
+
+    @property
+    def frame(self) -> np.ndarray:
+        """The moving frame S as a 3×3 matrix (columns as sent), a diagnostic."""
+        return np.array(self._header.frame, dtype=np.float64).reshape(3, 3).T
+
+    @property
+    def anchor(self) -> np.ndarray:
+        """x_γ, the target's position in the moving frame, a diagnostic."""
+        return np.array(self._header.anchor, dtype=np.float64)
+
+    @property
+    def dissipated(self) -> float:
+        """∫ 2 c_p E_k dt so far, a diagnostic."""
+        return float(self._header.dissipated)
+
+    @property
+    def last_applied(self) -> list[tuple[int, int, int]]:
+        """(client_id, seq, step) of the last applied input of each registered source (used slots)."""
+        return [(s.client_id, s.seq, s.step) for s in self._header.last_applied if s.client_id]
+
+    @property
+    def paused(self) -> bool:
+        """Whether it was published paused."""
+        return bool(self._header.flags & w.Flag.PAUSED)
+
+    @property
+    def finished(self) -> bool:
+        """Whether the server had reached its --until."""
+        return bool(self._header.flags & w.Flag.FINISHED)
+
+    def __repr__(self) -> str:
+        state = "copy" if self._sample is None and self._agents is not None else (
+            "released" if self._agents is None else "borrowed"
+        )
+        return f"Snapshot(epoch={self.epoch}, step={self.step}, t={self.t:g}, n={self.n}, {state})"
+
+
+def _view(sample: Any, header: w.SnapshotHeader) -> np.ndarray:
+    """The sample's agents as a read-only (N, 6) float64 view of shared memory."""
+    n = int(header.n)
+    count = sample.header.number_of_elements  # NOT sample.payload().len(): bytes (#1533)
+    if count != n:
+        raise IpcError(f"snapshot of step {header.step}: the header says N = {n}, the sample holds {count} agents")
+    if n == 0:
+        return np.empty((0, 6), dtype=np.float64)
+    raw = (ctypes.c_double * (6 * n)).from_address(sample.payload_ptr)
+    view = np.frombuffer(memoryview(raw).toreadonly(), dtype=np.float64).reshape(n, 6)
+    return view
+
+
+# --------------------------------------------------------------------------------------------
+# Ports
+
+
+class _Ports:
+    """The iceoryx2 objects of one client, released in order by :meth:`close`."""
+
+    def __init__(self, node: Any) -> None:
+        self.node: Any = node
+        self.services: list[Any] = []
+        self.snapshot_service: Any = None
+        self.control_service: Any = None
+        self.snapshots: Any = None
+        self.snapshot_event: Any = None
+        self.commands: Any = None
+        self.acks: Any = None
+        self.control: Any = None
+        self.wake: Any = None
+        self.current: Snapshot | None = None
+        self.closed = False
+
+    def close(self) -> None:
+        """Releases the held sample, deletes every port, drops the services, then the node."""
+        if self.closed:
+            return
+        self.closed = True
+        if self.current is not None:
+            self.current.release()
+            self.current = None
+        for name in ("snapshots", "snapshot_event", "commands", "acks", "control", "wake"):
+            port = getattr(self, name)
+            setattr(self, name, None)
+            if port is not None:
+                port.delete()
+        self.services.clear()
+        self.snapshot_service = None
+        self.control_service = None
+        self.node = None
+        gc.collect()  # ctypes views of responses or samples may sit in reference cycles
+
+
+def _make_config(prefix: str | None) -> Any:
+    cfg = iox2.config.default()
+    if prefix is not None:
+        try:
+            cfg.global_cfg.prefix = iox2.FileName.new(prefix)
+        except Exception as e:  # the binding raises its own error types
+            raise ValueError(f"prefix `{prefix}`: not a valid file name ({_variant(e)})") from None
+    return cfg
+
+
+class _Absent(Exception):
+    """A service does not exist (yet)."""
+
+
+def _open(what: str, build: Any) -> Any:
+    try:
+        return build()
+    except (iox2.PublishSubscribeOpenError, iox2.EventOpenError, iox2.RequestResponseOpenError) as e:
+        v = _variant(e)
+        if v in _ABSENT:
+            raise _Absent(what) from None
+        if v == "ExceedsMaxNumberOfNodes":
+            raise Full(f"as many processes as its {what} service admits") from None
+        raise Incompatible.at_open(what, v) from None
+
+
+def _port(what: str, limit: int, exceeded: str, build: Any) -> Any:
+    try:
+        return build()
+    except Exception as e:
+        if _variant(e) == exceeded:
+            raise Full(f"its {limit} {what}") from None
+        raise IpcError(f"{what}: {_variant(e)}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# The client
+
+
+class Client:
+    """A connection to one server instance; make one with :func:`connect`.
+
+    Use it as a context manager, or call :meth:`close`; it is also closed when garbage
+    collected and at interpreter exit, so a script that exits leaves no iceoryx2 node behind.
+    """
+
+    def __init__(self, ports: _Ports, instance: str, prefix: str, client_id: int, request_timeout: float) -> None:
+        self._p = ports
+        self._finalizer = weakref.finalize(self, ports.close)
+        self.instance = instance
+        self.prefix = prefix
+        self.client_id = client_id
+        self.request_timeout = request_timeout
+        self._seq = 0
+        self._last: tuple[int, int] | None = None
+        self.missed_steps = 0
+        self._lockstep_ms: int | None = None
+        self._evicted_at: int | None = None
+        self._acks: deque[Ack] = deque(maxlen=65536)
+        self._server_ids: set[int] = set()
+        self._info: RunInfo | None = None
+
+    # -- lifetime -------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Releases the held snapshot, deletes every port and drops the node. Idempotent."""
+        self._finalizer()
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` ran."""
+        return self._p.closed
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _ports(self) -> _Ports:
+        if self._p.closed:
+            raise ClosedError()
+        return self._p
+
+    # -- information ----------------------------------------------------------------------
+
+    @property
+    def info(self) -> RunInfo:
+        """The server's run information (from the connect-time ``info`` request)."""
+        assert self._info is not None
+        return self._info
+
+    @property
+    def seq(self) -> int:
+        """The seq of the last command sent."""
+        return self._seq
+
+    @property
+    def joined(self) -> bool:
+        """Whether this client is a lockstep participant (as far as it knows)."""
+        return self._lockstep_ms is not None
+
+    def status(self) -> RunStatus:
+        """The server's status now."""
+        return self.request(w.ControlKind.STATUS).status
+
+    # -- control requests -----------------------------------------------------------------
+
+    def request(
+        self,
+        kind: w.ControlKind | int,
+        *,
+        arg: int = 0,
+        client_id: int = 0,
+        policy: w.TimeoutPolicy | int = 0,
+        text: str | bytes = b"",
+        timeout: float | None = None,
+        check: bool = True,
+    ) -> Reply:
+        """Sends one control request and waits for its answer. Raises
+        :class:`~spheretrack.errors.Refused` with the server's message when it is refused
+        (unless ``check`` is false). Low level: prefer the named methods."""
+        response = self._request_raw(kind, arg=arg, client_id=client_id, policy=policy, text=text, timeout=timeout)
+        message = w.decode_text(response.message)
+        if check and response.ok != 1:
+            name = kind.wire_name if isinstance(kind, w.ControlKind) else f"kind {int(kind)}"
+            raise Refused(name, message)
+        return Reply(message, RunStatus.from_wire(response.status))
+
+    def _request_raw(
+        self,
+        kind: w.ControlKind | int,
+        *,
+        arg: int = 0,
+        client_id: int = 0,
+        policy: w.TimeoutPolicy | int = 0,
+        text: str | bytes = b"",
+        timeout: float | None = None,
+    ) -> w.ControlResponse:
+        p = self._ports()
+        req = w.ControlRequest(kind=int(kind), policy=int(policy), client_id=client_id, arg=arg)
+        req.text = w.encode_text(text, f"the text of `{kind}`")
+        wait = self.request_timeout if timeout is None else timeout
+        try:
+            pending = p.control.send_copy(req)
+        except Exception as e:
+            raise IpcError(f"send the `{kind}` request: {_variant(e)}") from None
+        try:
+            p.wake.notify()
+            start = time.monotonic()
+            spins = 0
+            while True:
+                resp = pending.receive()
+                if resp is not None:
+                    out = _copy(w.ControlResponse, resp.payload_ptr)
+                    resp.delete()
+                    return out
+                if time.monotonic() - start > wait:
+                    raise self._silence("control response", wait)
+                spins += 1
+                time.sleep(0 if spins < 20 else 0.0002)
+        finally:
+            pending.delete()
+
+    def pause(self) -> Reply:
+        """Stop stepping (running or running-to → paused)."""
+        return self.request(w.ControlKind.PAUSE)
+
+    def resume(self) -> Reply:
+        """Resume stepping (refused once the run reached --until: use step or run_until)."""
+        return self.request(w.ControlKind.RESUME)
+
+    def step(self, n: int = 1) -> Reply:
+        """Run ``n`` ≥ 1 more steps, then pause."""
+        return self.request(w.ControlKind.STEP, arg=int(n))
+
+    def run_until(self, k: int) -> Reply:
+        """Run until step ``k`` (after the current step), then pause."""
+        return self.request(w.ControlKind.RUN_UNTIL, arg=int(k))
+
+    def reset(self) -> Reply:
+        """Back to the scenario's initial state (new epoch; waiting commands are superseded)."""
+        return self.request(w.ControlKind.RESET)
+
+    def save(self, path: str | os.PathLike[str]) -> Reply:
+        """Save the exact state to ``path``, a file on the server's host. A relative path is made
+        absolute here (against this process's working directory), since client and server share
+        the host but not their working directories."""
+        return self.request(w.ControlKind.SAVE_STATE, text=os.path.abspath(os.fspath(path)))
+
+    def restore(self, path: str | os.PathLike[str]) -> Reply:
+        """Restore a state written by :meth:`save` (new epoch)."""
+        return self.request(w.ControlKind.RESTORE_STATE, text=os.path.abspath(os.fspath(path)))
+
+    def set_pace(self, pace: str) -> Reply:
+        """``"fast"``, ``"realtime"``, ``"realtime:F"`` (F > 0) or ``"lockstep"``."""
+        return self.request(w.ControlKind.SET_PACE, text=pace)
+
+    def shutdown(self) -> Reply:
+        """Shut the server down cleanly (it answers, then exits with code 0)."""
+        return self.request(w.ControlKind.SHUTDOWN)
+
+    def register(self) -> Reply:
+        """Register this client's id as a command source; starts a new seq sequence."""
+        self._need_id("register")
+        reply = self.request(w.ControlKind.REGISTER, client_id=self.client_id)
+        self._seq = 0
+        return reply
+
+    def join_lockstep(self, deadline_ms: int, policy: w.TimeoutPolicy | str = w.TimeoutPolicy.EVICT) -> Reply:
+        """Become a lockstep participant: the server waits up to ``deadline_ms`` each step for
+        this client's input or done, then applies ``policy`` (hold, pause, evict or abort)."""
+        self._need_id("join_lockstep")
+        pol = w.TimeoutPolicy.from_wire_name(policy) if isinstance(policy, str) else w.TimeoutPolicy(policy)
+        ms = max(1, int(deadline_ms))
+        reply = self.request(w.ControlKind.JOIN, client_id=self.client_id, arg=ms, policy=pol)
+        self._lockstep_ms = ms
+        self._evicted_at = None
+        return reply
+
+    def leave(self) -> Reply:
+        """Stop being a lockstep participant (the client stays registered)."""
+        reply = self.request(w.ControlKind.LEAVE, client_id=self.client_id)
+        self._lockstep_ms = None
+        return reply
+
+    def _need_id(self, what: str) -> None:
+        if self.client_id == 0:
+            raise ValueError(f"{what}: this client connected with client_id=0 (an observer); connect with an id ≥ 1")
+
+    # -- snapshots ------------------------------------------------------------------------
+
+    def snapshot(self, timeout: float = 5.0) -> Snapshot:
+        """The newest snapshot, waiting up to ``timeout`` seconds for one newer than the last
+        returned. Releases the previously returned snapshot first (the server lends each
+        subscriber one sample at a time).
+
+        Raises :class:`~spheretrack.errors.Evicted` when this lockstep participant was evicted,
+        :class:`~spheretrack.errors.ServerLost` when the server's process is gone,
+        :class:`~spheretrack.errors.Timeout` when it is alive but sent nothing newer.
+        A signal other than SIGINT/SIGTERM that interrupts the wait does not end it.
+        """
+        p = self._ports()
+        if p.snapshots is None:
+            raise ValueError("snapshot(): this client connected with snapshots=False")
+        if p.current is not None:
+            p.current.release()
+            p.current = None
+        start = time.monotonic()
+        deadline = start + timeout
+        next_check = start + _LIVENESS_PERIOD
+        while True:
+            if self._lockstep_ms is not None:
+                self._check_evicted()
+            snap = self._receive(p)
+            if snap is not None:
+                return snap
+            now = time.monotonic()
+            if now >= deadline:
+                raise self._silence("snapshot", timeout)
+            if now >= next_check:
+                next_check = now + _LIVENESS_PERIOD
+                if self._server_gone():
+                    raise ServerLost(f"its process is gone (no snapshot for {now - start:.2f} s)")
+            wait = min(deadline - now, next_check - now)
+            try:
+                p.snapshot_event.timed_wait(iox2.Duration.from_secs_f64(max(wait, 0.0)))
+            except iox2.ListenerWaitError as e:
+                if _variant(e) != "InterruptSignal":
+                    raise IpcError(f"wait for a snapshot: {_variant(e)}") from None
+                # A signal interrupted the wait. Python runs its handler at the next bytecode:
+                # SIGINT raises KeyboardInterrupt there; any other signal lands here, and the wait
+                # goes on with the remaining deadline.
+
+    def _receive(self, p: _Ports) -> Snapshot | None:
+        """The newest sample as a snapshot if it is new, else None."""
+        sample = p.snapshots.receive()
+        if sample is None:
+            return None
+        while p.snapshots.has_samples():  # one sample may be borrowed: drop it before the next
+            sample.delete()
+            nxt = p.snapshots.receive()
+            if nxt is None:
+                return None
+            sample = nxt
+        header = _copy(w.SnapshotHeader, sample.user_header_ptr)
+        key = (int(header.epoch), int(header.step))
+        if key == self._last:
+            sample.delete()
+            return None
+        if self._last is not None and self._last[0] == key[0] and key[1] > self._last[1] + 1:
+            self.missed_steps += key[1] - self._last[1] - 1
+        self._last = key
+        try:
+            view = _view(sample, header)
+        except BaseException:
+            sample.delete()
+            raise
+        snap = Snapshot(header, view, sample, _monotonic_ns())
+        p.current = snap
+        return snap
+
+    # -- commands and acks ----------------------------------------------------------------
+
+    def send(self, u: Sequence[float] | np.ndarray, apply_at_step: int) -> int:
+        """Sends ``u`` (3 floats) to drive step ``apply_at_step`` (k → k+1) and the steps after,
+        until another input is applied; returns the command's seq. The server checks it and
+        acks it (:meth:`acks`)."""
+        return self.send_command(w.CommandKind.INPUT, apply_at_step, u)
+
+    def done(self, step: int) -> int:
+        """Tells a lockstep server this client is done with ``step`` (no new input); returns the seq."""
+        return self.send_command(w.CommandKind.DONE, step)
+
+    def send_command(
+        self,
+        kind: w.CommandKind | int,
+        apply_at_step: int,
+        u: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+        *,
+        seq: int | None = None,
+        client_id: int | None = None,
+    ) -> int:
+        """A raw command (any kind value, any seq: for tests of the server's checks). Without
+        ``seq`` the client's next seq is used."""
+        p = self._ports()
+        if seq is None:
+            self._seq += 1
+            seq = self._seq
+        x, y, z = (float(c) for c in u)
+        cmd = w.TargetCommand(
+            client_id=self.client_id if client_id is None else client_id,
+            seq=seq & _U64,
+            apply_at_step=int(apply_at_step),
+            send_ns=_monotonic_ns(),
+            kind=int(kind),
+        )
+        cmd.u[0], cmd.u[1], cmd.u[2] = x, y, z
+        try:
+            p.commands.send_copy(cmd)
+        except Exception as e:
+            raise IpcError(f"send a command: {_variant(e)}") from None
+        p.wake.notify()
+        return seq
+
+    def acks(self) -> list[Ack]:
+        """The acks of this client's commands that arrived since the last call (eviction notices
+        are kept apart: they make :meth:`snapshot` raise :class:`~spheretrack.errors.Evicted`)."""
+        self._poll_acks()
+        out = list(self._acks)
+        self._acks.clear()
+        return out
+
+    def wait_ack(self, seq: int, timeout: float = 5.0) -> Ack:
+        """Waits for the ack of ``seq``; the other acks that arrive meanwhile stay for :meth:`acks`."""
+        start = time.monotonic()
+        while True:
+            self._poll_acks()
+            for a in self._acks:
+                if a.seq == seq:
+                    self._acks.remove(a)
+                    return a
+            if time.monotonic() - start > timeout:
+                raise self._silence(f"ack of seq {seq}", timeout)
+            time.sleep(0.0001)
+
+    def _poll_acks(self) -> None:
+        p = self._ports()
+        while (sample := p.acks.receive()) is not None:
+            ack = _copy(w.CommandAck, sample.payload_ptr)
+            sample.delete()
+            if self.client_id == 0 or ack.client_id != self.client_id:
+                continue
+            if ack.status == w.AckStatus.EVICTED:
+                self._evicted_at = int(ack.step)
+            else:
+                self._acks.append(Ack.from_wire(ack))
+
+    def _check_evicted(self) -> None:
+        self._poll_acks()
+        if self._evicted_at is not None and self._lockstep_ms is not None:
+            step, ms = self._evicted_at, self._lockstep_ms
+            self._lockstep_ms = None
+            self._evicted_at = None
+            raise Evicted(step, ms)
+
+    # -- the server's liveness ------------------------------------------------------------
+
+    def _server_nodes(self) -> set[int]:
+        """Ids of the live ``sim-server`` nodes attached to this instance's control service."""
+        ids = set()
+        for state in self._p.control_service.nodes:
+            if isinstance(state, iox2.NodeState.Alive):
+                details = state._0.details
+                if details is not None and details.name.as_str() == SERVER_NODE_NAME:
+                    ids.add(state._0.id.value)
+        return ids
+
+    def _server_gone(self) -> bool:
+        """Whether the server seen at connect has no live node any more (False when unknown)."""
+        if not self._server_ids or self._p.closed:
+            return False
+        try:
+            return not (self._server_nodes() & self._server_ids)
+        except Exception:
+            return False
+
+    def _silence(self, what: str, waited: float) -> SpheretrackError:
+        if self._server_gone():
+            return ServerLost(f"no {what} for {waited:g} s and its process is gone")
+        return Timeout(what, waited)
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else f"step {self._last[1]}" if self._last else "connected"
+        return f"<spheretrack.Client instance={self.instance!r} prefix={self.prefix!r} id={self.client_id} {state}>"
+
+
+def connect(
+    instance: str = "default",
+    prefix: str | None = None,
+    timeout: float = 10.0,
+    client_id: int = 0,
+    *,
+    register: bool = True,
+    snapshots: bool = True,
+    request_timeout: float = 5.0,
+) -> Client:
+    """Connects to the server of ``instance`` under the iceoryx2 ``prefix`` (default ``iox2_``),
+    retrying for ``timeout`` seconds while its services do not exist, then checks that it speaks
+    this package's protocol (schema and protocol hash) and, for ``client_id`` ≥ 1, registers as
+    a command source (unless ``register`` is false). ``client_id`` 0 is a pure observer.
+    ``snapshots=False`` opens no snapshot subscriber (a control-only client, not counted against
+    ``--max-subscribers``).
+
+    Raises :class:`~spheretrack.errors.NotFound`, :class:`~spheretrack.errors.Full`,
+    :class:`~spheretrack.errors.Incompatible`, :class:`~spheretrack.errors.Timeout` or
+    :class:`~spheretrack.errors.ServerLost`.
+    """
+    if not instance or "/" in instance:
+        raise ValueError(f"instance `{instance}`: must be non-empty and contain no `/`")
+    if not 0 <= client_id <= _U64:
+        raise ValueError(f"client_id {client_id}: must be a u64")
+    iox2.set_log_level(iox2.LogLevel.Error)
+    cfg = _make_config(prefix)
+    node = (
+        iox2.NodeBuilder.new()
+        .name(iox2.NodeName.new(f"spheretrack-py-{client_id}"))
+        .config(cfg)
+        # The package never calls Node.wait or a WaitSet; Python keeps its own signal handling.
+        .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+        .create(iox2.ServiceType.Ipc)
+    )
+    start = time.monotonic()
+    ports = _Ports(node)
+    client = Client(ports, instance, prefix or DEFAULT_PREFIX, client_id, request_timeout)
+    try:
+        _open_ports(node, ports, instance, prefix or DEFAULT_PREFIX, timeout, snapshots)
+        client._server_ids = client._server_nodes()
+        left = max(timeout - (time.monotonic() - start), 1.0)
+        resp = client._request_raw(w.ControlKind.INFO, timeout=left)
+        if resp.protocol_hash != w.PROTOCOL_HASH or resp.schema != w.SCHEMA:
+            raise Incompatible(resp.protocol_hash, w.PROTOCOL_HASH, resp.schema, w.SCHEMA)
+        client._info = RunInfo.from_wire(resp.info)
+        if client_id != 0 and register:
+            client.register()
+    except BaseException:
+        client.close()
+        raise
+    return client
+
+
+def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: float, snapshots: bool) -> None:
+    def name(leaf: str) -> Any:
+        return iox2.ServiceName.new(f"spheretrack/{instance}/{leaf}")
+
+    start = time.monotonic()
+    while True:
+        try:
+            control = _open(
+                "control",
+                lambda: node.service_builder(name("control"))
+                .request_response(w.ControlRequest, w.ControlResponse)
+                .open(),
+            )
+            snapshot = (
+                _open(
+                    "snapshot",
+                    lambda: node.service_builder(name("snapshot"))
+                    .publish_subscribe(iox2.Slice[w.AgentState])
+                    .user_header(w.SnapshotHeader)
+                    .open(),
+                )
+                if snapshots
+                else None
+            )
+            snapshot_event = (
+                _open("snapshot event", lambda: node.service_builder(name("snapshot")).event().open())
+                if snapshots
+                else None
+            )
+            commands = _open(
+                "commands",
+                lambda: node.service_builder(name("commands")).publish_subscribe(w.TargetCommand).open(),
+            )
+            acks = _open("acks", lambda: node.service_builder(name("acks")).publish_subscribe(w.CommandAck).open())
+            wake = _open("wake event", lambda: node.service_builder(name("wake")).event().open())
+            break
+        except _Absent:
+            if time.monotonic() - start >= timeout:
+                raise NotFound(instance, prefix, timeout) from None
+            time.sleep(0.02)
+    ports.services = [s for s in (control, snapshot, snapshot_event, commands, acks, wake) if s is not None]
+    ports.control_service = control
+    ports.snapshot_service = snapshot
+    # A full service is not a missing server: say which limit was hit.
+    if snapshot is not None:
+        ports.snapshots = _port(
+            "snapshot subscribers",
+            snapshot.static_config.max_subscribers,
+            "ExceedsMaxSupportedSubscribers",
+            lambda: snapshot.subscriber_builder().create(),
+        )
+        ports.snapshot_event = _port(
+            "snapshot listeners",
+            snapshot_event.static_config.max_listeners,
+            "ExceedsMaxSupportedListeners",
+            lambda: snapshot_event.listener_builder().create(),
+        )
+    ports.commands = _port(
+        "command publishers",
+        commands.static_config.max_publishers,
+        "ExceedsMaxSupportedPublishers",
+        lambda: commands.publisher_builder().create(),
+    )
+    ports.acks = _port(
+        "ack subscribers",
+        acks.static_config.max_subscribers,
+        "ExceedsMaxSupportedSubscribers",
+        lambda: acks.subscriber_builder().create(),
+    )
+    ports.control = _port(
+        "control clients",
+        control.static_config.max_clients,
+        "ExceedsMaxSupportedClients",
+        lambda: control.client_builder().create(),
+    )
+    ports.wake = _port(
+        "wake notifiers",
+        wake.static_config.max_notifiers,
+        "ExceedsMaxSupportedNotifiers",
+        lambda: wake.notifier_builder().create(),
+    )
+
+
+def fit_decay_rate(
+    samples: Iterable[tuple[float, float]], t0: float, t1: float
+) -> tuple[float, int] | None:
+    """The decay rate of d(t) on ``[t0, t1]``: least squares of ln d against t, rate = −slope
+    (as ``sim_core::fit_decay_rate``). Returns (rate, samples used), or None with fewer than
+    two usable samples (d > 0 and finite)."""
+    n = 0
+    st = sy = stt = sty = 0.0
+    for t, y in samples:
+        if t0 <= t <= t1 and y > 0.0 and math.isfinite(y):
+            ly = math.log(y)
+            n += 1
+            st += t
+            sy += ly
+            stt += t * t
+            sty += t * ly
+    if n < 2:
+        return None
+    denom = n * stt - st * st
+    if denom == 0.0:
+        return None
+    return -(n * sty - st * sy) / denom, n

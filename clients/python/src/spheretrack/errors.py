@@ -1,0 +1,139 @@
+"""The exceptions of the spheretrack client: one hierarchy under :class:`SpheretrackError`, each
+message saying what to do."""
+
+from __future__ import annotations
+
+
+class SpheretrackError(Exception):
+    """Anything that went wrong talking to a sim-server."""
+
+
+class NotFound(SpheretrackError):
+    """No server's services appeared before the connect timeout."""
+
+    def __init__(self, instance: str, prefix: str, waited: float) -> None:
+        self.instance = instance
+        self.prefix = prefix
+        self.waited = waited
+        super().__init__(
+            f"no sim-server serves instance `{instance}` (prefix {prefix}) after {waited:g} s: "
+            f"is it running with the same --instance and --prefix?"
+        )
+
+
+class Incompatible(SpheretrackError):
+    """The server speaks another protocol version (schema or protocol hash differ, or iceoryx2
+    refused to open a service with this package's types). Not retried."""
+
+    def __init__(
+        self,
+        server_hash: int | None,
+        client_hash: int,
+        server_schema: int | None,
+        client_schema: int,
+        detail: str | None = None,
+    ) -> None:
+        self.server_hash = server_hash
+        self.client_hash = client_hash
+        self.server_schema = server_schema
+        self.client_schema = client_schema
+        if detail is None:
+            detail = (
+                f"protocol {server_hash or 0:016x} (schema {server_schema}), this client "
+                f"{client_hash:016x} (schema {client_schema})"
+            )
+        super().__init__(
+            f"incompatible server: {detail}; use a spheretrack package that matches the server's "
+            f"build (PROTOCOL.md, 'Current version')"
+        )
+
+    @classmethod
+    def at_open(cls, service: str, variant: str) -> "Incompatible":
+        """iceoryx2 refused to open ``service`` (``IncompatibleTypes``, …)."""
+        from ._wire import PROTOCOL_HASH, SCHEMA
+
+        return cls(
+            None,
+            PROTOCOL_HASH,
+            None,
+            SCHEMA,
+            f"the {service} service exists but cannot be opened ({variant}): is the server a build "
+            f"of another protocol version? this client is protocol {PROTOCOL_HASH:016x} (schema {SCHEMA})",
+        )
+
+
+class Full(SpheretrackError):
+    """The server is running but admits no more clients of this kind."""
+
+    def __init__(self, limit: str) -> None:
+        self.limit = limit
+        super().__init__(
+            f"the server is running but already has {limit}: restart it with a larger "
+            f"--max-subscribers (or stop a client)"
+        )
+
+
+class Refused(SpheretrackError):
+    """The server refused a control request; ``message`` is its reason."""
+
+    def __init__(self, request: str, message: str) -> None:
+        self.request = request
+        self.message = message
+        super().__init__(f"the server refused `{request}`: {message}")
+
+
+class Timeout(SpheretrackError):
+    """Nothing arrived before the deadline while the server's process is still alive: it is
+    paused, finished, waiting for lockstep participants, or stalled."""
+
+    def __init__(self, what: str, waited: float) -> None:
+        self.what = what
+        self.waited = waited
+        super().__init__(
+            f"no {what} from the server within {waited:g} s: it is paused, finished, waiting for "
+            f"lockstep participants or stalled (`status()` says which)"
+        )
+
+
+class ServerLost(SpheretrackError):
+    """The server stopped or died while connected."""
+
+    def __init__(self, detail: str) -> None:
+        self.detail = detail
+        super().__init__(f"the server stopped, stalled or died: {detail}; restart it and connect again")
+
+
+class Evicted(SpheretrackError):
+    """The server removed this client from lockstep (policy evict) because it missed its
+    deadline; the server goes on without it."""
+
+    def __init__(self, step: int, deadline_ms: int) -> None:
+        self.step = step
+        self.deadline_ms = deadline_ms
+        super().__init__(
+            f"evicted from lockstep at step {step}: missed the {deadline_ms} ms deadline (policy "
+            f"evict); the server goes on without this client (join_lockstep again to go on)"
+        )
+
+
+class ReleasedError(SpheretrackError):
+    """A snapshot view was used after its shared-memory sample was returned to the server."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+        super().__init__(
+            f"the snapshot of step {step} was released (by release(), the end of its `with`, "
+            f"the next snapshot() or close()): its shared memory may hold another step now; "
+            f"call .copy() before releasing to keep the data"
+        )
+
+
+class IpcError(SpheretrackError):
+    """An iceoryx2 failure that is none of the above."""
+
+
+class ClosedError(SpheretrackError):
+    """The client was used after :meth:`Client.close`."""
+
+    def __init__(self) -> None:
+        super().__init__("the client is closed; connect again")
