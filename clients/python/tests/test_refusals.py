@@ -29,7 +29,8 @@ def test_control_refusals_carry_the_servers_message(servers: Servers, tmp_path: 
         wait_until("the run finishes", lambda: c.status().run_state is spheretrack.RunState.FINISHED)
         refused(c.resume, contains="the run reached --until at step 5; use step or run-until to go on")
         refused(lambda: c.run_until(3), contains="run-until step 3 is not after the current step 5")
-        refused(lambda: c.save("/nonexistent-dir/x.save"), contains="/nonexistent-dir/x.save")
+        # (The server names its temporary file, x.partial, not x.save.)
+        refused(lambda: c.save("/nonexistent-dir/x.save"), contains="cannot write /nonexistent-dir/x.")
         refused(lambda: c.restore(tmp_path / "with space"), contains="the path must have no spaces")
         refused(lambda: c.restore("/nonexistent-dir/x.save"), contains="/nonexistent-dir/x.save")
         refused(lambda: c.set_pace("slow"), contains="pace `slow`: use fast, realtime, realtime:F or lockstep")
@@ -113,7 +114,6 @@ def test_every_ack_status(servers: Servers) -> None:
             assert ack.status is status, ack
             assert ack.step == 0 or status in (AckStatus.LATE, AckStatus.STALE_SEQ), ack
             assert repr(ack).endswith(f"status={status.wire_name}, reason={status.reason!r})")
-        assert "sequence number not above" in repr(c.wait_ack(ahead) if False else cases_ack(c, cases))
         assert stranger.wait_ack(unknown).status is AckStatus.UNKNOWN_CLIENT
         superseded, applied = c.wait_ack(first), c.wait_ack(second)
         assert (superseded.status, superseded.step) == (AckStatus.SUPERSEDED, 0)
@@ -122,12 +122,8 @@ def test_every_ack_status(servers: Servers) -> None:
         # A reset drops the input waiting for step 40.
         c.reset()
         dropped = c.wait_ack(ahead)
-        assert dropped.status is AckStatus.SUPERSEDED and dropped.step == 0
+        assert dropped.status is AckStatus.SUPERSEDED and dropped.step == 1  # the step before the reset
         assert "reset/restore" in dropped.reason
-
-
-def cases_ack(c: spheretrack.Client, cases: dict[AckStatus, int]) -> str:
-    return repr(spheretrack.Ack(c.client_id, cases[AckStatus.STALE_SEQ], 41, 1, 0, AckStatus.STALE_SEQ))
 
 
 def test_builtin_control_and_queue_full(servers: Servers) -> None:
@@ -136,7 +132,7 @@ def test_builtin_control_and_queue_full(servers: Servers) -> None:
         ack = c.wait_ack(c.send([0.0, 0.0, 0.1], 3))
         assert ack.status is AckStatus.BUILTIN_CONTROL
         assert ack.reason == "the server drives the target itself (--target-control builtin)"
-        assert c.wait_ack(c.send_command(1, 3)).status is AckStatus.SUPERSEDED or True
+        c.done(3)  # accepted: a done is no input, it waits for step 3
         # 4096 commands may wait for their steps; send them in batches the 256-deep queue holds,
         # each batch taken in before the next (two answered requests: requests first, then
         # commands, every pass).

@@ -719,14 +719,17 @@ class Client:
                 if self._server_gone():
                     raise ServerLost(f"its process is gone (no snapshot for {now - start:.2f} s)")
             wait = min(deadline - now, next_check - now)
+            failure = None
             try:
                 p.snapshot_event.timed_wait(iox2.Duration.from_secs_f64(max(wait, 0.0)))
             except iox2.ListenerWaitError as e:
-                if _variant(e) != "InterruptSignal":
-                    raise IpcError(f"wait for a snapshot: {_variant(e)}") from None
-                # A signal interrupted the wait. Python runs its handler at the next bytecode:
-                # SIGINT raises KeyboardInterrupt there; any other signal lands here, and the wait
-                # goes on with the remaining deadline.
+                failure = e.args[0] if e.args else "?"
+            # A signal interrupted the wait (`InterruptSignal`). Python runs its handler about
+            # here: SIGINT raises KeyboardInterrupt (and SIGTERM ends the process, or raises
+            # SystemExit after exit_on_sigterm()); after any other signal the wait goes on with
+            # the remaining deadline.
+            if failure is not None and failure != "InterruptSignal":
+                raise IpcError(f"wait for a snapshot: {failure}")
 
     def _receive(self, p: _Ports) -> Snapshot | None:
         """The newest sample as a snapshot if it is new, else None."""
