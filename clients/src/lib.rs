@@ -162,6 +162,9 @@ fn full(what: &'static str, max: usize) -> ClientError {
 impl Ports {
     /// Opens every service; [`OpenError::Absent`] while the server has not created them.
     fn open(node: &Node<ipc::Service>, inst: &Instance) -> Result<Self, OpenError> {
+        if !inst.server_alive() {
+            return Err(OpenError::Absent);
+        }
         let failed = |what: &'static str| {
             move |e: sim_protocol::ServiceError| {
                 match sim_protocol::open_failure(&e) {
@@ -332,12 +335,28 @@ impl Connection {
         &self.node
     }
 
-    /// Sends a control request and waits for its answer.
+    /// Sends a control request and waits for its answer. A request that reached no server
+    /// (one that is still starting up: its services exist before its control port does) is
+    /// sent again until one receives it or `timeout` passes; one that a server received is
+    /// never sent twice.
     pub fn request(&mut self, req: ControlRequest, timeout: Duration) -> Result<ControlResponse, ClientError> {
-        let pending = self.ports.control.send_copy(req).map_err(ipc("send control request"))?;
-        let _ = self.ports.wake.notify();
         let start = Instant::now();
+        let send = |ports: &Ports| {
+            let pending = ports.control.send_copy(req).map_err(ipc("send control request"))?;
+            let _ = ports.wake.notify();
+            Ok::<_, ClientError>(pending)
+        };
+        let mut pending = send(&self.ports)?;
         loop {
+            if pending.number_of_server_connections() == 0 {
+                if start.elapsed() > timeout {
+                    return Err(ClientError::Timeout { what: "control response", waited: timeout });
+                }
+                terminated()?;
+                std::thread::sleep(Duration::from_millis(5));
+                pending = send(&self.ports)?;
+                continue;
+            }
             if let Some(resp) = pending.receive().map_err(ipc("receive control response"))? {
                 return Ok(*resp.payload());
             }

@@ -108,6 +108,9 @@ pub struct Journal {
     pub build: String,
     /// The events, in order.
     pub entries: Vec<Entry>,
+    /// Whether the text ended in the middle of a line (its server was killed while writing);
+    /// that line is left out.
+    pub cut: bool,
 }
 
 fn hex(s: &str, line: usize) -> Result<u64> {
@@ -126,6 +129,9 @@ pub fn bits(x: f64) -> String {
 impl Journal {
     /// Parses a journal's text.
     pub fn parse(text: &str) -> Result<Self> {
+        // A killed server leaves its last line unfinished: everything before it still counts.
+        let cut = !text.is_empty() && !text.ends_with('\n');
+        let text = if cut { &text[..text.rfind('\n').map_or(0, |i| i + 1)] } else { text };
         let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
         match lines.next() {
             Some((_, MAGIC)) => {}
@@ -201,6 +207,31 @@ impl Journal {
         if scenario.is_empty() {
             bail!("journal: no scenario");
         }
-        Ok(Journal { scenario, build, entries })
+        Ok(Journal { scenario, build, entries, cut })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn entries_round_trip_and_a_cut_last_line_is_left_out() {
+        let entries = [
+            Entry::Init { step: 0 },
+            Entry::Hash { step: 0, hash: 0xabc },
+            Entry::Input { step: 3, client: 7, seq: 9, u: [0.5, -0.0, f64::MIN_POSITIVE] },
+            Entry::Restore { step: 4, path: "/tmp/s.bin".into(), new_step: 2, hash: 0xdef },
+            Entry::Reset { step: 5 },
+        ];
+        let mut text = format!("{MAGIC}\nscenario-begin\nname = \"x\"\nscenario-end\n");
+        for e in &entries {
+            text.push_str(&format!("{e}\n"));
+        }
+        let whole = Journal::parse(&text).unwrap();
+        assert_eq!((whole.entries.as_slice(), whole.cut), (&entries[..], false));
+        text.push_str("input 6 7 10 3fe0");
+        let cut = Journal::parse(&text).unwrap();
+        assert_eq!((cut.entries.as_slice(), cut.cut), (&entries[..], true));
     }
 }

@@ -108,7 +108,12 @@ pub fn run(args: &ReplayArgs) -> Result<ExitCode> {
     }
     match replay_journal(&journal)? {
         Verdict::Identical { hashes, final_step } => {
-            println!("identical: {hashes} hashes checked, final step {final_step}");
+            let cut = if journal.cut {
+                " (the journal ends mid-line, its server was killed: its last line is left out)"
+            } else {
+                ""
+            };
+            println!("identical: {hashes} hashes checked, final step {final_step}{cut}");
             Ok(ExitCode::SUCCESS)
         }
         Verdict::Differs { step, recorded, replayed } => {

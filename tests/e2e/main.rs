@@ -8,3 +8,6 @@ mod serve;
 mod processes;
 // Faults a user causes: job control, stray signals, eviction, the soak.
 mod faults;
+// The soak's engine, shared with `benches`' long soak (`cargo bench --bench soak`).
+#[path = "../soak/engine.rs"]
+mod soak;

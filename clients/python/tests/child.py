@@ -138,7 +138,7 @@ def fake_server(prefix: str, kind: str) -> None:
     ``types`` has another snapshot header type."""
     cfg = iox2.config.default()
     cfg.global_cfg.prefix = iox2.FileName.new(prefix)
-    node = iox2.NodeBuilder.new().name(iox2.NodeName.new("sim-server")).config(cfg).create(iox2.ServiceType.Ipc)
+    node = iox2.NodeBuilder.new().name(iox2.NodeName.new(f"sim-server-{INSTANCE}")).config(cfg).create(iox2.ServiceType.Ipc)
 
     def name(leaf: str):  # type: ignore[no-untyped-def]
         return iox2.ServiceName.new(f"spheretrack/{INSTANCE}/{leaf}")

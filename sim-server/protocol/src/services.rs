@@ -84,6 +84,30 @@ impl Instance {
         ServiceName::new(&s).map_err(|e| BadName(format!("service name `{s}`: {e:?}")))
     }
 
+    /// Whether a live `sim-server` node exists in this prefix: a killed server's services stay
+    /// in shared memory until the next server cleans them, and a client that opened those would
+    /// wait for an answer that never comes.
+    pub fn server_alive(&self) -> bool {
+        use iceoryx2::node::NodeView;
+        let mut alive = false;
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                if view.details().as_ref().is_some_and(|d| d.name().as_str() == self.server_node()) {
+                    alive = true;
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    }
+
+    /// The node name of this instance's server (clients look for it, see
+    /// [`Instance::server_alive`]).
+    pub fn server_node(&self) -> String {
+        format!("sim-server-{}", self.name)
+    }
+
     /// A node of this instance's config.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, Box<dyn std::error::Error + Send + Sync>> {
         let node_name = NodeName::new(name).map_err(|e| BadName(format!("node name `{name}`: {e:?}")))?;

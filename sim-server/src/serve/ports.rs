@@ -30,7 +30,7 @@ fn ipc_err(what: &str) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) 
 impl Ports {
     pub(super) fn open(instance: &Instance, n: usize, limits: Limits) -> Result<Self> {
         let side = Side::Server(limits);
-        let node = instance.node("sim-server").map_err(ipc_err("cannot create the iceoryx2 node"))?;
+        let node = instance.node(&instance.server_node()).map_err(ipc_err("cannot create the iceoryx2 node"))?;
         let busy = |e: String| {
             anyhow::anyhow!(
                 "{e}; is another sim-server serving --instance {} in this --prefix? Stop it or pick another instance",

@@ -57,7 +57,13 @@ __all__ = [
 ]
 
 DEFAULT_PREFIX = "iox2_"
-SERVER_NODE_NAME = "sim-server"
+
+
+def server_node_names(instance: str) -> tuple[str, ...]:
+    """The node names a server of ``instance`` uses: ``sim-server-<instance>``, or ``sim-server``
+    (older builds). A client recognises the live server by them."""
+    return (f"sim-server-{instance}", "sim-server")
+
 
 # How often a long wait checks whether the server's process is still alive, in seconds.
 _LIVENESS_PERIOD = 0.5
@@ -597,15 +603,30 @@ class Client:
         req = w.ControlRequest(kind=int(kind), policy=int(policy), client_id=client_id, arg=arg)
         req.text = w.encode_text(text, f"the text of `{kind}`")
         wait = self.request_timeout if timeout is None else timeout
-        try:
-            pending = p.control.send_copy(req)
-        except Exception as e:
-            raise IpcError(f"send the `{kind}` request: {_variant(e)}") from None
-        try:
+
+        def send() -> Any:
+            try:
+                pending = p.control.send_copy(req)
+            except Exception as e:
+                raise IpcError(f"send the `{kind}` request: {_variant(e)}") from None
             p.wake.notify()
-            start = time.monotonic()
+            return pending
+
+        start = time.monotonic()
+        pending = send()
+        try:
             spins = 0
             while True:
+                if pending.number_of_server_connections == 0:
+                    # No server received it (one that is still starting: its services exist
+                    # before its control port does): send it again. A request that a server
+                    # received is never sent twice.
+                    if time.monotonic() - start > wait:
+                        raise self._silence("control response", wait)
+                    time.sleep(0.005)
+                    pending.delete()
+                    pending = send()
+                    continue
                 resp = pending.receive()
                 if resp is not None:
                     out = _copy(w.ControlResponse, resp.payload_ptr)
@@ -846,12 +867,13 @@ class Client:
     # -- the server's liveness ------------------------------------------------------------
 
     def _server_nodes(self) -> set[int]:
-        """Ids of the live ``sim-server`` nodes attached to this instance's control service."""
+        """Ids of the live server nodes attached to this instance's control service."""
+        names = server_node_names(self.instance)
         ids = set()
         for state in self._p.control_service.nodes:
             if isinstance(state, iox2.NodeState.Alive):
                 details = state._0.details
-                if details is not None and details.name.as_str() == SERVER_NODE_NAME:
+                if details is not None and details.name.as_str() in names:
                     ids.add(state._0.id.value)
         return ids
 
@@ -928,6 +950,17 @@ def connect(
     return client
 
 
+def _server_alive(config: Any, instance: str) -> bool:
+    """Whether a live server node of ``instance`` exists in the prefix of ``config``."""
+    names = server_node_names(instance)
+    for state in iox2.Node.list(iox2.ServiceType.Ipc, config):
+        if isinstance(state, iox2.NodeState.Alive):
+            details = state._0.details
+            if details is not None and details.name.as_str() in names:
+                return True
+    return False
+
+
 def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: float, snapshots: bool) -> None:
     def name(leaf: str) -> Any:
         return iox2.ServiceName.new(f"spheretrack/{instance}/{leaf}")
@@ -935,6 +968,10 @@ def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: f
     start = time.monotonic()
     while True:
         try:
+            # A killed server's services stay in shared memory until the next server of the
+            # prefix cleans them up: without a live server node, they count as absent.
+            if not _server_alive(node.config, instance):
+                raise _Absent("server")
             control = _open(
                 "control",
                 lambda: node.service_builder(name("control"))
