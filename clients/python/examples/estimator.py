@@ -26,6 +26,11 @@ import numpy as np
 import spheretrack
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors (np.cross is slow for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues: the rotation by ``angle`` about the unit ``axis``."""
     k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
@@ -38,7 +43,7 @@ def transport(q: np.ndarray, step: np.ndarray) -> np.ndarray:
     angle = float(np.linalg.norm(step))
     if angle < 1e-15:
         return np.eye(3)
-    return rotation(np.cross(q, step) / angle, angle)
+    return rotation(cross(q, step) / angle, angle)
 
 
 class SphereKalman:
@@ -55,25 +60,30 @@ class SphereKalman:
         a = np.array([1.0, 0.0, 0.0]) if abs(self.q[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         e1 = a - (a @ self.q) * self.q
         e1 /= np.linalg.norm(e1)
-        self.E = np.column_stack([e1, np.cross(self.q, e1)])
+        self.E = np.column_stack([e1, cross(self.q, e1)])
         self.v = np.zeros(3)
         self.P = np.diag([sigma**2, sigma**2, 1.0, 1.0])
         self.R = np.eye(2) * sigma**2
         self.accel2 = accel**2
+        self._dt = -1.0
+        self._F = np.eye(4)
+        self._Q = np.zeros((4, 4))
 
     def predict(self, dt: float) -> None:
         rot = transport(self.q, self.v * dt)
         self.q = rot @ self.q
         self.v = rot @ self.v
         self.E = rot @ self.E
-        F = np.eye(4)
-        F[0, 2] = F[1, 3] = dt
-        q = self.accel2
-        Q = np.zeros((4, 4))
-        Q[:2, :2] = np.eye(2) * q * dt**3 / 3.0
-        Q[:2, 2:] = Q[2:, :2] = np.eye(2) * q * dt**2 / 2.0
-        Q[2:, 2:] = np.eye(2) * q * dt
-        self.P = F @ self.P @ F.T + Q
+        if dt != self._dt:  # the same dt every step in lockstep: built once
+            self._dt = dt
+            F = self._F = np.eye(4)
+            F[0, 2] = F[1, 3] = dt
+            q = self.accel2
+            Q = self._Q = np.zeros((4, 4))
+            Q[:2, :2] = np.eye(2) * q * dt**3 / 3.0
+            Q[:2, 2:] = Q[2:, :2] = np.eye(2) * q * dt**2 / 2.0
+            Q[2:, 2:] = np.eye(2) * q * dt
+        self.P = self._F @ self.P @ self._F.T + self._Q
 
     def update(self, z: np.ndarray) -> None:
         z = z / np.linalg.norm(z)
@@ -86,7 +96,7 @@ class SphereKalman:
         S = self.P[:2, :2] + self.R
         K = self.P[:, :2] @ np.linalg.inv(S)
         dx = K @ y
-        self.P = (np.eye(4) - K[:, :2] @ np.eye(2, 4)) @ self.P
+        self.P = self.P - K @ self.P[:2, :]
         rot = transport(self.q, self.E @ dx[:2])
         self.v = rot @ (self.v + self.E @ dx[2:])
         self.q = rot @ self.q
@@ -102,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lockstep", action="store_true", help="join lockstep (send done each step)")
     ap.add_argument("--until", type=float, default=100.0, help="stop at this model time")
     ap.add_argument("--noise", type=float, default=0.05, help="σ of the position noise per axis")
-    ap.add_argument("--accel", type=float, default=1.0, help="the filter's white-acceleration σ")
+    ap.add_argument("--accel", type=float, default=0.3, help="the filter's white-acceleration σ")
     ap.add_argument("--seed", type=int, default=20261215, help="the noise's seed")
     ap.add_argument("--print-every", type=float, default=10.0, help="model time between lines")
     ap.add_argument("--plot", default=None, metavar="FILE.png", help="a figure of the errors (matplotlib)")

@@ -613,6 +613,7 @@ class Client:
             return pending
 
         start = time.monotonic()
+        next_check = start + _LIVENESS_PERIOD
         pending = send()
         try:
             spins = 0
@@ -632,8 +633,13 @@ class Client:
                     out = _copy(w.ControlResponse, resp.payload_ptr)
                     resp.delete()
                     return out
-                if time.monotonic() - start > wait:
+                now = time.monotonic()
+                if now - start > wait:
                     raise self._silence("control response", wait)
+                if now >= next_check:
+                    next_check = now + _LIVENESS_PERIOD
+                    if self._server_gone():
+                        raise ServerLost(f"its process is gone (no answer to `{kind}` for {now - start:.2f} s)")
                 spins += 1
                 time.sleep(0 if spins < 20 else 0.0002)
         finally:
@@ -834,14 +840,20 @@ class Client:
     def wait_ack(self, seq: int, timeout: float = 5.0) -> Ack:
         """Waits for the ack of ``seq``; the other acks that arrive meanwhile stay for :meth:`acks`."""
         start = time.monotonic()
+        next_check = start + _LIVENESS_PERIOD
         while True:
             self._poll_acks()
             for a in self._acks:
                 if a.seq == seq:
                     self._acks.remove(a)
                     return a
-            if time.monotonic() - start > timeout:
+            now = time.monotonic()
+            if now - start > timeout:
                 raise self._silence(f"ack of seq {seq}", timeout)
+            if now >= next_check:
+                next_check = now + _LIVENESS_PERIOD
+                if self._server_gone():
+                    raise ServerLost(f"its process is gone (no ack of seq {seq} for {now - start:.2f} s)")
             time.sleep(0.0001)
 
     def _poll_acks(self) -> None:
