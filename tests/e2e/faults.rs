@@ -43,6 +43,8 @@ impl Session {
                 "serve",
                 "--scenario",
                 "paper-complete-exact",
+                "--until",
+                "1000000",
                 "--pace",
                 "lockstep",
                 "--target-control",
