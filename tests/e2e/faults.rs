@@ -176,3 +176,38 @@ fn a_short_soak_of_every_fault_keeps_every_promise() {
     }
     assert!(report.steps > 0 && report.recoveries > 0, "{report}");
 }
+
+#[test]
+fn a_driver_that_outlives_its_server_is_told_the_new_one_does_not_know_it() {
+    let dir = TestDir::new("forgotten");
+    let prefix = unique_prefix("forgotten");
+    remove_prefix(&prefix);
+    let serve = |name: &str| {
+        let args = ["serve", "--scenario", "paper-complete-exact", "--until", "1000000", "--pace", "realtime:20"];
+        let mut all = args.to_vec();
+        all.extend_from_slice(&["--target-control", "external", "--instance", "g", "--prefix", &prefix]);
+        ChildGuard::spawn(&dir, name, "sim-server", &all)
+    };
+    let mut server = serve("server");
+    let mut drive =
+        ChildGuard::spawn(&dir, "drive", "sim-drive", &["--instance", "g", "--prefix", &prefix, "--timeout", "30"]);
+    let wait_steps = || {
+        let mut conn = Connection::connect("g", Some(&prefix), 0, Duration::from_secs(20)).expect("connect");
+        let begun = Instant::now();
+        while conn.status().map_or(0, |s| s.step) < 20 {
+            assert!(begun.elapsed() < WATCHDOG, "watchdog: no steps");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    wait_steps();
+    server.signal(9);
+    server.wait(WATCHDOG);
+    let mut again = serve("server2");
+    let status = drive.wait(WATCHDOG);
+    let err = std::fs::read_to_string(dir.path("drive.stderr")).unwrap_or_default();
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("the server no longer knows client 1"), "{err}");
+    again.signal(SIGTERM);
+    assert!(again.wait(WATCHDOG).success());
+    remove_prefix(&prefix);
+}

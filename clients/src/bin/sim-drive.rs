@@ -108,15 +108,29 @@ fn run() -> Result<ExitCode> {
     cli.lockstep.join_if_asked(&mut conn)?;
     let (mut sent, mut refused) = (0u64, 0u64);
     let mut last_refusal: Option<AckStatus> = None;
+    let mut epoch = None;
     loop {
         let snap = conn.next_snapshot(cli.connect.timeout()).map_err(lost)?;
         let h = snap.header;
+        if epoch.is_some_and(|e| e != h.epoch) {
+            println!(
+                "sim-drive: the server was reset or restored; driving on from step {} (epoch {})",
+                h.step, h.epoch
+            );
+        }
+        epoch = Some(h.epoch);
         if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
             break;
         }
         conn.send_input(h.step, law.at(h.t)).map_err(lost)?;
         sent += 1;
         for ack in conn.acks().map_err(lost)? {
+            if ack_status(&ack) == Some(AckStatus::UnknownClient) {
+                bail!(
+                    "the server no longer knows client {}: it was restarted after this client registered; start sim-drive again",
+                    conn.client_id()
+                );
+            }
             if ack_status(&ack) != Some(AckStatus::Applied) {
                 refused += 1;
                 last_refusal = ack_status(&ack);
