@@ -6,8 +6,9 @@
 ``roundtrip``: a lockstep server (N = 6, external target) driven from Python; one round trip is
 "snapshot k received → input for k sent → snapshot k+1 received".
 
-``view``: a paused server at N = 10⁶ (``large-random``); the time to receive a snapshot and have
-its agents as a NumPy view, against ``np.array(view)`` (a 48 MB copy).
+``view``: a paused server at N = 10⁶ (``large-random``); the time of ``client.snapshot()`` (receive,
+header copy, the agents as a NumPy view), of building the view alone, and of ``np.array(view)``
+(a 48 MB copy).
 
 Each starts its own ``sim-server`` (from ``$SPHERETRACK_BIN_DIR``, default ``target/release``) in
 a private iceoryx2 prefix and stops it at the end.
@@ -29,6 +30,7 @@ from typing import Iterator
 import numpy as np
 
 import spheretrack
+from spheretrack.client import _view
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -78,6 +80,7 @@ def roundtrip(steps: int, warmup: int) -> dict[str, object]:
             client.join_lockstep(5000, "abort")
             a = client.info.target_a
             samples = np.empty(steps + warmup, dtype=np.int64)
+            transit = np.empty(steps + warmup, dtype=np.int64)
             s = client.snapshot(timeout=10.0)
             received = time.perf_counter_ns()
             start = time.perf_counter()
@@ -87,10 +90,12 @@ def roundtrip(steps: int, warmup: int) -> dict[str, object]:
                 s = client.snapshot(timeout=10.0)
                 now = time.perf_counter_ns()
                 samples[i] = now - received
+                transit[i] = s.received_ns - s.publish_ns  # CLOCK_MONOTONIC on both sides
                 received = now
             wall = time.perf_counter() - start
             assert client.missed_steps == 0
-    out = percentiles(samples[warmup:])
+    out: dict[str, object] = {"round_trip": percentiles(samples[warmup:])}
+    out["publish_to_snapshot_returned"] = percentiles(transit[warmup:])
     out.update(steps=steps, rate_per_s=(steps + warmup) / wall)
     return out
 
@@ -105,7 +110,7 @@ def view(n: int, repeats: int) -> dict[str, object]:
     with server(*args) as prefix:
         with spheretrack.connect("bench", prefix, timeout=120.0) as client:
             assert client.info.snapshot_bytes == need
-            receive, access, copy, mean_view, mean_copy = [], [], [], [], []
+            receive, access, copy, mean_view, mean_copy, build = [], [], [], [], [], []
             s = client.snapshot(timeout=60.0)
             for _ in range(repeats):
                 step = s.step
@@ -126,6 +131,11 @@ def view(n: int, repeats: int) -> dict[str, object]:
                 m2 = owned[:, 0:3].mean(axis=0)
                 t5 = time.perf_counter_ns()
                 assert agents.shape == (n, 6) and np.array_equal(m1, m2)
+                sample, header = s._sample, s.header
+                t6 = time.perf_counter_ns()
+                for _ in range(100):
+                    _view(sample, header)
+                build.append((time.perf_counter_ns() - t6) / 100)
                 receive.append(t1 - t0)
                 access.append(t2 - t1)
                 copy.append(t3 - t2)
@@ -139,6 +149,7 @@ def view(n: int, repeats: int) -> dict[str, object]:
         "repeats": repeats,
         "snapshot_bytes": need,
         "snapshot_call_us": med(receive),
+        "view_build_us": med(build),
         "agents_property_us": med(access),
         "np_array_copy_us": med(copy),
         "mean_of_q_on_view_us": med(mean_view),

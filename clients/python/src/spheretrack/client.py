@@ -413,10 +413,25 @@ def _view(sample: Any, header: w.SnapshotHeader) -> np.ndarray:
     if count != n:
         raise IpcError(f"snapshot of step {header.step}: the header says N = {n}, the sample holds {count} agents")
     if n == 0:
-        return np.empty((0, 6), dtype=np.float64)
-    raw = (ctypes.c_double * (6 * n)).from_address(sample.payload_ptr)
-    view = np.frombuffer(memoryview(raw).toreadonly(), dtype=np.float64).reshape(n, 6)
-    return view
+        view = np.empty((0, 6), dtype=np.float64)
+        view.flags.writeable = False
+        return view
+    return np.asarray(_Memory(sample.payload_ptr, n))
+
+
+class _Memory:
+    """The agents of a sample as NumPy's array interface: read-only (NumPy then refuses to make
+    the array writeable), no owner (the snapshot holds the sample)."""
+
+    __slots__ = ("__array_interface__",)
+
+    def __init__(self, address: int, n: int) -> None:
+        self.__array_interface__ = {
+            "data": (address, True),
+            "shape": (n, 6),
+            "typestr": "<f8",
+            "version": 3,
+        }
 
 
 # --------------------------------------------------------------------------------------------
