@@ -33,7 +33,7 @@ use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::service::port_factory::client::ClientCreateError;
 use sim_protocol::{
     AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance,
-    OpenFailure, RunInfo, RunStatus, Side, SnapshotHeader, TargetCommand,
+    OpenFailure, RunInfo, RunStatus, Side, SnapshotHeader, TargetCommand, WaitStrategy,
 };
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -244,6 +244,8 @@ pub struct Connection {
     acks: Vec<CommandAck>,
     /// The step at which the server evicted this client from lockstep.
     evicted_at: Option<u64>,
+    /// How `next_snapshot` waits.
+    wait: WaitStrategy,
 }
 
 impl Connection {
@@ -287,6 +289,7 @@ impl Connection {
             lockstep: None,
             acks: Vec::new(),
             evicted_at: None,
+            wait: WaitStrategy::Block,
         };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
@@ -308,6 +311,11 @@ impl Connection {
     /// The server's run information (it changes only with a restart of the server).
     pub fn info(&self) -> &RunInfo {
         &self.info
+    }
+
+    /// How [`Connection::next_snapshot`] waits: block (the default), spin or hybrid.
+    pub fn set_wait(&mut self, wait: WaitStrategy) {
+        self.wait = wait;
     }
 
     /// The server's status now.
@@ -436,6 +444,10 @@ impl Connection {
                 .checked_sub(start.elapsed())
                 .ok_or(ClientError::Timeout { what: "snapshot", waited: timeout })?;
             terminated()?;
+            if self.wait.spins_after(start.elapsed()) {
+                std::hint::spin_loop();
+                continue;
+            }
             match self.ports.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {
                 // A signal interrupted the wait (SIGCONT after Ctrl-Z, SIGWINCH, …): not a
                 // reason to stop; the loop looks for a termination request and waits on.
@@ -648,6 +660,10 @@ pub struct ConnectArgs {
     /// after this long.
     #[arg(long, default_value = "5", value_name = "SECONDS")]
     pub timeout: f64,
+    /// How to wait for snapshots: block (no CPU while waiting), spin (a core busy, a snapshot
+    /// seen within a µs) or hybrid[:US] (spin that long, then block).
+    #[arg(long, default_value = "block", value_parser = WaitStrategy::parse)]
+    pub wait: WaitStrategy,
 }
 
 impl ConnectArgs {
@@ -658,8 +674,10 @@ impl ConnectArgs {
 
     /// Connects as `client_id`.
     pub fn connect(&self, client_id: u64) -> Result<Connection, ClientError> {
-        let wait = Duration::from_secs_f64(self.connect_timeout.clamp(0.001, 86_400.0));
-        Connection::connect(&self.instance, self.prefix.as_deref(), client_id, wait)
+        let patience = Duration::from_secs_f64(self.connect_timeout.clamp(0.001, 86_400.0));
+        let mut conn = Connection::connect(&self.instance, self.prefix.as_deref(), client_id, patience)?;
+        conn.set_wait(self.wait);
+        Ok(conn)
     }
 }
 

@@ -143,7 +143,10 @@ def view(n: int, repeats: int) -> dict[str, object]:
                 mean_copy.append(t5 - t4)
                 del owned, agents
             s.release()
-    med = lambda xs: float(np.median(xs)) / 1e3  # noqa: E731
+
+    def med(xs: list[int] | list[float]) -> float:
+        return float(np.median(xs)) / 1e3
+
     return {
         "n": n,
         "repeats": repeats,

@@ -34,7 +34,8 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues: the rotation by ``angle`` about the unit ``axis``."""
     k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+    r: np.ndarray = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+    return r
 
 
 def transport(q: np.ndarray, step: np.ndarray) -> np.ndarray:

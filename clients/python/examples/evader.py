@@ -30,7 +30,8 @@ def escape_input(s: spheretrack.Snapshot, amplitude: float, previous: np.ndarray
     norm = float(np.linalg.norm(tangent))
     if not np.isfinite(norm) or norm == 0.0:
         return previous  # the mean sits exactly on the target: keep pushing the same way
-    return amplitude * tangent / norm
+    u: np.ndarray = amplitude * tangent / norm
+    return u
 
 
 def main(argv: list[str] | None = None) -> int:

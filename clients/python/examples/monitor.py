@@ -12,6 +12,7 @@ step instead. It stops at ``--until``, when the server reaches its own --until, 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections import deque
 
@@ -44,13 +45,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.lockstep:
             client.join_lockstep(2000, "abort")
         print(f"monitor: {info.scenario}, N = {info.n}, dt = {info.dt:g}, c_p/2 = {info.c_p / 2:g}")
-        next_sample = next_print = None
+        next_sample = next_print = -math.inf
         try:
             while True:
                 with client.snapshot(timeout=args.timeout) as s:
                     t = s.t
-                    if next_sample is None:
-                        next_sample = next_print = t
                     if t >= next_sample - 1e-9:
                         # On the shared-memory view itself: q is (N, 3), no copy of the agents.
                         diff = s.q - s.target_q
@@ -62,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                         next_sample = t + args.sample_every
                     if t >= next_print - 1e-9:
                         fit = spheretrack.fit_decay_rate(live, t - args.live_window, t)
-                        rate = f"{fit[0]:.5f}" if fit else "-"
-                        print(f"t {t:9.2f}  d {samples[-1][1]:.4e}  rate(last {args.live_window:g}) {rate}  "
+                        live_rate = f"{fit[0]:.5f}" if fit else "-"
+                        print(f"t {t:9.2f}  d {samples[-1][1]:.4e}  rate(last {args.live_window:g}) {live_rate}  "
                               f"missed {client.missed_steps}", flush=True)  # fmt: skip
                         next_print = t + args.print_every
                     done = s.finished or (args.until is not None and t >= args.until - 1e-9)

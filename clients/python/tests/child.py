@@ -11,6 +11,7 @@ import signal
 import sys
 import threading
 import time
+from typing import Any
 
 import iceoryx2 as iox2
 
@@ -24,7 +25,7 @@ def say(*parts: object) -> None:
     print(*parts, flush=True)
 
 
-def raw_ports(prefix: str) -> tuple:  # type: ignore[type-arg]
+def raw_ports(prefix: str) -> tuple[Any, Any, Any]:
     """The raw binding, no workaround: node, snapshot service and subscriber."""
     cfg = iox2.config.default()
     cfg.global_cfg.prefix = iox2.FileName.new(prefix)
@@ -34,7 +35,7 @@ def raw_ports(prefix: str) -> tuple:  # type: ignore[type-arg]
     return node, svc, svc.subscriber_builder().create()
 
 
-def raw_receive(sub) -> object:  # type: ignore[no-untyped-def]
+def raw_receive(sub: Any) -> Any:
     for _ in range(1000):
         s = sub.receive()
         if s is not None:
@@ -140,7 +141,7 @@ def fake_server(prefix: str, kind: str) -> None:
     cfg.global_cfg.prefix = iox2.FileName.new(prefix)
     node = iox2.NodeBuilder.new().name(iox2.NodeName.new(f"sim-server-{INSTANCE}")).config(cfg).create(iox2.ServiceType.Ipc)
 
-    def name(leaf: str):  # type: ignore[no-untyped-def]
+    def name(leaf: str) -> Any:
         return iox2.ServiceName.new(f"spheretrack/{INSTANCE}/{leaf}")
 
     header = OtherHeader if kind == "types" else w.SnapshotHeader

@@ -200,7 +200,7 @@ def run_script(
             preexec_fn=_die_with_parent,
         )
     except subprocess.TimeoutExpired as e:
-        pytest.fail(f"watchdog: {args} still running after {timeout} s; stdout:\n{e.stdout}\nstderr:\n{e.stderr}")
+        pytest.fail(f"watchdog: {args} still running after {timeout} s; stdout:\n{e.stdout!r}\nstderr:\n{e.stderr!r}")
     if check and out.returncode != 0:
         pytest.fail(f"{args} exited with {out.returncode}\nstdout:\n{out.stdout}\nstderr:\n{out.stderr}")
     return out

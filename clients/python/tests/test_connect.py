@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import iceoryx2 as iox2
 import numpy as np
 import pytest
 
@@ -63,6 +64,8 @@ def test_nine_clients_against_eight_subscribers_and_ten_against_sixteen(servers:
             server.connect(client_id=9)
         assert "already has its 8 snapshot subscribers" in str(err.value)
         assert "restart it with a larger --max-subscribers" in str(err.value)
+        # The refused client closed what it had opened: 8 clients and the server are left.
+        assert alive_nodes(server.prefix) == 9
         # A control-only client opens no snapshot subscriber and still gets in.
         with server.connect(snapshots=False) as ctl:
             assert ctl.status().clients == 8
@@ -79,6 +82,12 @@ def test_nine_clients_against_eight_subscribers_and_ten_against_sixteen(servers:
     finally:
         for c in clients:
             c.close()
+
+
+def alive_nodes(prefix: str) -> int:
+    cfg = iox2.config.default()
+    cfg.global_cfg.prefix = iox2.FileName.new(prefix)
+    return sum(isinstance(s, iox2.NodeState.Alive) for s in iox2.Node.list(iox2.ServiceType.Ipc, cfg))
 
 
 def test_a_killed_server_is_reported_within_the_timeout(servers: Servers) -> None:

@@ -49,7 +49,7 @@ def test_every_type_mirror_matches_its_table() -> None:
         type_name, size, align, fields = types[t.__name__]
         assert t.type_name() == type_name
         assert (ctypes.sizeof(t), ctypes.alignment(t)) == (size, align), t.__name__
-        mine = [(getattr(t, f).offset, getattr(t, f).size, f, w.rust_type(ft)) for f, ft in t._fields_]
+        mine = [(getattr(t, f[0]).offset, getattr(t, f[0]).size, f[0], w.rust_type(f[1])) for f in t._fields_]
         assert mine == fields, t.__name__
         end = 0
         for offset, fsize, name, _ in mine:  # explicit padding: the fields tile the type

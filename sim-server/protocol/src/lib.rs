@@ -13,6 +13,7 @@
 //! - [`services`]: the instance's service names and the builders every side uses, so QoS can
 //!   never disagree.
 //! - [`signals`]: SIGINT/SIGTERM as termination requests, apart from interrupted waits.
+//! - [`wait`]: block, spin or hybrid waits, for server and clients alike.
 //!
 //! Services of an instance `I` (every name starts with `spheretrack/I/`):
 //!
@@ -31,6 +32,7 @@ pub mod layout;
 pub mod services;
 pub mod signals;
 pub mod types;
+pub mod wait;
 
 pub use codes::*;
 pub use decode::{
@@ -40,6 +42,7 @@ pub use iceoryx2;
 pub use layout::{protocol_hash, UnknownValue};
 pub use services::*;
 pub use types::*;
+pub use wait::WaitStrategy;
 
 /// Bumped on every incompatible change of a type (the [`protocol_hash`] changes with any layout
 /// change anyway; the schema names the generation for people).

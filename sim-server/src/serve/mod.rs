@@ -81,6 +81,11 @@ pub struct ServeArgs {
     /// no step runs before a late-starting controller is there (what makes a run reproducible).
     #[arg(long, default_value_t = 1, value_name = "N")]
     min_participants: usize,
+    /// How the loop waits for commands and requests: block (no CPU while idle), spin (a core
+    /// busy, commands seen within a µs: for microsecond lockstep on a machine with a core to
+    /// spare) or hybrid[:US] (spin that long, then block).
+    #[arg(long, default_value = "block", value_parser = sim_protocol::WaitStrategy::parse)]
+    wait: sim_protocol::WaitStrategy,
     /// The most snapshot subscribers (monitors, controllers, recorders) at once; each costs
     /// shared memory for two snapshots (`sim-ctl info` shows the total).
     #[arg(long, default_value_t = sim_protocol::DEFAULT_MAX_SUBSCRIBERS, value_name = "N")]
@@ -162,11 +167,14 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         n = m.world().model().n(),
         pace = %args.pace,
         max_subscribers = limits.max_subscribers,
+        wait = %args.wait,
         snapshot_mib = limits.snapshot_bytes(m.world().model().n()) as f64 / (1 << 20) as f64,
         "serving"
     );
 
     let mut housekeeping = Instant::now();
+    // Since when the loop has had nothing to do (for the spin of `--wait hybrid`).
+    let mut idle_since: Option<Instant> = None;
     while m.exit().is_none() {
         // Only SIGINT and SIGTERM end the server; any other signal merely interrupted a wait.
         if let Some(signal) = sim_protocol::signals::termination() {
@@ -179,6 +187,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         }
         match m.next(Instant::now()) {
             Next::Step => {
+                idle_since = None;
                 m.step();
                 io.carry_out(&mut m);
                 if housekeeping.elapsed() >= HOUSEKEEPING {
@@ -188,6 +197,21 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
             }
             Next::Wait(timeout) => {
                 io.carry_out(&mut m);
+                let idle = *idle_since.get_or_insert_with(Instant::now);
+                if args.wait.spins_after(idle.elapsed()) {
+                    // Poll again at once: the next command is seen within a µs, not a wake-up.
+                    if housekeeping.elapsed() >= HOUSEKEEPING {
+                        housekeeping = Instant::now();
+                        let _ = io.ports.wake.try_wait(|_| {});
+                        io.ports.snapshots.update_connections().ok();
+                        if let Some(j) = io.journal.as_mut() {
+                            let _ = j.flush();
+                        }
+                        cleanup_dead(io.ports);
+                    }
+                    std::hint::spin_loop();
+                    continue;
+                }
                 if timeout < PRECISE_SLEEP {
                     // The wait set's timeout has millisecond granularity; a real-time deadline
                     // this close is met by a plain (nanosecond) sleep instead.

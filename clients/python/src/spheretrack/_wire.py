@@ -358,7 +358,7 @@ class Flag(enum.IntFlag):
 
 
 #: Every wire enum, in the order of PROTOCOL.md section 5.
-ENUMS: tuple[type[enum.Enum], ...] = (
+ENUMS: tuple[type[WireEnum] | type[Flag], ...] = (
     CommandKind,
     AckStatus,
     ControlKind,
@@ -398,13 +398,14 @@ def canonical_layout() -> str:
     for t in TYPES:
         lines.append(f"type {t.__name__} {t.type_name()} {ctypes.sizeof(t)} {ctypes.alignment(t)}")
         fields = sorted(t._fields_, key=lambda f: getattr(t, f[0]).offset)
-        for name, ftype in fields:
+        for field in fields:
+            name, ftype = field[0], field[1]
             desc = getattr(t, name)
             lines.append(f"  field {name} {desc.offset} {desc.size} {rust_type(ftype)}")
     for e in ENUMS:
         lines.append(f"enum {e.__name__}")
         for member in e:
-            lines.append(f"  value {int(member)} {member.wire_name}")  # type: ignore[attr-defined]
+            lines.append(f"  value {int(member)} {member.wire_name}")
     return "".join(line + "\n" for line in lines)
 
 

@@ -28,7 +28,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
-import iceoryx2 as iox2
+import iceoryx2 as iox2  # type: ignore[import-untyped]
 import numpy as np
 
 from . import _wire as w
@@ -645,7 +645,7 @@ class Client:
                     continue
                 resp = pending.receive()
                 if resp is not None:
-                    out = _copy(w.ControlResponse, resp.payload_ptr)
+                    out: w.ControlResponse = _copy(w.ControlResponse, resp.payload_ptr)
                     resp.delete()
                     return out
                 now = time.monotonic()
@@ -1037,6 +1037,7 @@ def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: f
     ports.snapshot_service = snapshot
     # A full service is not a missing server: say which limit was hit.
     if snapshot is not None:
+        assert snapshot_event is not None
         ports.snapshots = _port(
             "snapshot subscribers",
             snapshot.static_config.max_subscribers,
