@@ -23,6 +23,7 @@ import gc
 import math
 import os
 import time
+import traceback
 import weakref
 from collections import deque
 from dataclasses import dataclass
@@ -489,25 +490,31 @@ class _Absent(Exception):
     """A service does not exist (yet)."""
 
 
-def _open(what: str, build: Any) -> Any:
+def _open(what: str, builder: Any) -> Any:
+    """``builder.open()``, its failure classified. The exceptions are raised outside the
+    ``except`` clause, so they chain no binding exception: its traceback would hold the builder,
+    and through it the node, for as long as the caller keeps the exception."""
     try:
-        return build()
+        return builder.open()
     except (iox2.PublishSubscribeOpenError, iox2.EventOpenError, iox2.RequestResponseOpenError) as e:
-        v = _variant(e)
-        if v in _ABSENT:
-            raise _Absent(what) from None
-        if v == "ExceedsMaxNumberOfNodes":
-            raise Full(f"as many processes as its {what} service admits") from None
-        raise Incompatible.at_open(what, v) from None
+        variant = _variant(e)
+    if variant in _ABSENT:
+        raise _Absent(what)
+    if variant == "ExceedsMaxNumberOfNodes":
+        raise Full(f"as many processes as its {what} service admits")
+    raise Incompatible.at_open(what, variant)
 
 
-def _port(what: str, limit: int, exceeded: str, build: Any) -> Any:
+def _port(what: str, limit: int, exceeded: str, builder: Any) -> Any:
+    """``builder.create()``; ``Full`` naming the limit when the service has as many ports as it
+    admits (raised outside the ``except`` clause, as in :func:`_open`)."""
     try:
-        return build()
+        return builder.create()
     except Exception as e:
-        if _variant(e) == exceeded:
-            raise Full(f"its {limit} {what}") from None
-        raise IpcError(f"{what}: {_variant(e)}") from None
+        variant = _variant(e)
+    if variant == exceeded:
+        raise Full(f"its {limit} {what}")
+    raise IpcError(f"{what}: {variant}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -971,10 +978,28 @@ def connect(
         client._info = RunInfo.from_wire(resp.info)
         if client_id != 0 and register:
             client.register()
-    except BaseException:
+    except BaseException as e:
+        # Release the node now, not when the caller drops the exception: the frames of its
+        # traceback hold references to it.
+        del node
         client.close()
+        _clear_frames(e)
+        gc.collect()
         raise
     return client
+
+
+def _clear_frames(e: BaseException | None) -> None:
+    """Clears the locals of the finished frames of ``e``'s traceback and of the exceptions it
+    chains (a service object in one of them would keep the node alive)."""
+    seen: set[int] = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        traceback.clear_frames(e.__traceback__)
+        for chained in (e.__cause__,):
+            if chained is not None:
+                _clear_frames(chained)
+        e = e.__context__
 
 
 def _server_alive(config: Any, instance: str) -> bool:
@@ -1001,32 +1026,20 @@ def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: f
                 raise _Absent("server")
             control = _open(
                 "control",
-                lambda: node.service_builder(name("control"))
-                .request_response(w.ControlRequest, w.ControlResponse)
-                .open(),
+                node.service_builder(name("control")).request_response(w.ControlRequest, w.ControlResponse),
             )
-            snapshot = (
-                _open(
+            snapshot = snapshot_event = None
+            if snapshots:
+                snapshot = _open(
                     "snapshot",
-                    lambda: node.service_builder(name("snapshot"))
+                    node.service_builder(name("snapshot"))
                     .publish_subscribe(iox2.Slice[w.AgentState])
-                    .user_header(w.SnapshotHeader)
-                    .open(),
+                    .user_header(w.SnapshotHeader),
                 )
-                if snapshots
-                else None
-            )
-            snapshot_event = (
-                _open("snapshot event", lambda: node.service_builder(name("snapshot")).event().open())
-                if snapshots
-                else None
-            )
-            commands = _open(
-                "commands",
-                lambda: node.service_builder(name("commands")).publish_subscribe(w.TargetCommand).open(),
-            )
-            acks = _open("acks", lambda: node.service_builder(name("acks")).publish_subscribe(w.CommandAck).open())
-            wake = _open("wake event", lambda: node.service_builder(name("wake")).event().open())
+                snapshot_event = _open("snapshot event", node.service_builder(name("snapshot")).event())
+            commands = _open("commands", node.service_builder(name("commands")).publish_subscribe(w.TargetCommand))
+            acks = _open("acks", node.service_builder(name("acks")).publish_subscribe(w.CommandAck))
+            wake = _open("wake event", node.service_builder(name("wake")).event())
             break
         except _Absent:
             if time.monotonic() - start >= timeout:
@@ -1042,37 +1055,28 @@ def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: f
             "snapshot subscribers",
             snapshot.static_config.max_subscribers,
             "ExceedsMaxSupportedSubscribers",
-            lambda: snapshot.subscriber_builder().create(),
+            snapshot.subscriber_builder(),
         )
         ports.snapshot_event = _port(
             "snapshot listeners",
             snapshot_event.static_config.max_listeners,
             "ExceedsMaxSupportedListeners",
-            lambda: snapshot_event.listener_builder().create(),
+            snapshot_event.listener_builder(),
         )
     ports.commands = _port(
         "command publishers",
         commands.static_config.max_publishers,
         "ExceedsMaxSupportedPublishers",
-        lambda: commands.publisher_builder().create(),
+        commands.publisher_builder(),
     )
     ports.acks = _port(
-        "ack subscribers",
-        acks.static_config.max_subscribers,
-        "ExceedsMaxSupportedSubscribers",
-        lambda: acks.subscriber_builder().create(),
+        "ack subscribers", acks.static_config.max_subscribers, "ExceedsMaxSupportedSubscribers", acks.subscriber_builder()
     )
     ports.control = _port(
-        "control clients",
-        control.static_config.max_clients,
-        "ExceedsMaxSupportedClients",
-        lambda: control.client_builder().create(),
+        "control clients", control.static_config.max_clients, "ExceedsMaxSupportedClients", control.client_builder()
     )
     ports.wake = _port(
-        "wake notifiers",
-        wake.static_config.max_notifiers,
-        "ExceedsMaxSupportedNotifiers",
-        lambda: wake.notifier_builder().create(),
+        "wake notifiers", wake.static_config.max_notifiers, "ExceedsMaxSupportedNotifiers", wake.notifier_builder()
     )
 
 
