@@ -122,7 +122,8 @@ def view(n: int, repeats: int) -> dict[str, object]:
                 t0 = time.perf_counter_ns()
                 s = client.snapshot(timeout=60.0)  # receive + header copy + the (N, 6) view
                 t1 = time.perf_counter_ns()
-                agents = s.agents
+                for _ in range(1000):
+                    agents = s.agents
                 t2 = time.perf_counter_ns()
                 owned = np.array(agents)  # what a copy costs
                 t3 = time.perf_counter_ns()
@@ -137,7 +138,7 @@ def view(n: int, repeats: int) -> dict[str, object]:
                     _view(sample, header)
                 build.append((time.perf_counter_ns() - t6) / 100)
                 receive.append(t1 - t0)
-                access.append(t2 - t1)
+                access.append((t2 - t1) / 1000)
                 copy.append(t3 - t2)
                 mean_view.append(t4 - t3)
                 mean_copy.append(t5 - t4)
