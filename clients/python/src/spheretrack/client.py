@@ -1055,7 +1055,8 @@ def _open_ports(node: Any, ports: _Ports, instance: str, prefix: str, timeout: f
             "snapshot subscribers",
             snapshot.static_config.max_subscribers,
             "ExceedsMaxSupportedSubscribers",
-            snapshot.subscriber_builder(),
+            # One queued snapshot, the newest, whatever the service allows a recorder.
+            snapshot.subscriber_builder().buffer_size(1),
         )
         ports.snapshot_event = _port(
             "snapshot listeners",
