@@ -755,6 +755,10 @@ class Client:
         deadline = start + timeout
         next_check = start + _LIVENESS_PERIOD
         while True:
+            if self.client_id != 0:
+                # Every client receives every client's acks into a 256-deep buffer: take ours
+                # out at each look, so a driver that never calls acks() loses none of them.
+                self._poll_acks()
             if self._lockstep_ms is not None:
                 self._check_evicted()
             snap = self._receive(p)
@@ -891,7 +895,7 @@ class Client:
                 self._acks.append(Ack.from_wire(ack))
 
     def _check_evicted(self) -> None:
-        self._poll_acks()
+        """Evicted once an eviction notice came (the caller polled the acks)."""
         if self._evicted_at is not None and self._lockstep_ms is not None:
             step, ms = self._evicted_at, self._lockstep_ms
             self._lockstep_ms = None
