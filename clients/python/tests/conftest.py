@@ -147,12 +147,14 @@ class Servers:
         self.folder = folder
         self.test = test
         self.started: list[Server] = []
+        self.prefixes: set[str] = set()
 
     def new_prefix(self) -> str:
-        """A prefix no other test (or run) uses."""
+        """A prefix no other test (or run) uses; its files are removed after the test."""
         short = "".join(c for c in self.test if c.isalnum())[:16]
         prefix = f"stpy_{short}_{os.getpid()}_{next(_counter)}_"
         remove_prefix(prefix)
+        self.prefixes.add(prefix)
         return prefix
 
     def start(self, *args: str, prefix: str | None = None, name: str = "server") -> Server:
@@ -164,7 +166,7 @@ class Servers:
     def close(self) -> None:
         for s in self.started:
             s.kill()
-        for prefix in {s.prefix for s in self.started}:
+        for prefix in self.prefixes | {s.prefix for s in self.started}:
             remove_prefix(prefix)
 
 
