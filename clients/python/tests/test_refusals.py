@@ -52,6 +52,8 @@ def test_control_refusals_carry_the_servers_message(servers: Servers, tmp_path: 
         refused(lambda: c.request(ControlKind.JOIN, client_id=5), contains="join needs a deadline in ms ≥ 1 in `arg`")
         refused(lambda: c.request(ControlKind.REGISTER), contains="register: client id 0 is reserved; pick another")
         refused(lambda: c.request(ControlKind.LEAVE, client_id=77), contains="leave: client 77 is not registered")
+        unchecked = c.request(ControlKind.RESUME, check=False)
+        assert not unchecked.ok and unchecked.message.startswith("the run reached --until")
         # A refused request changed nothing.
         st = c.status()
         assert st.step == 5 and st.run_state is spheretrack.RunState.FINISHED and st.clients == 0

@@ -192,12 +192,15 @@ class RunStatus:
 
 @dataclass(frozen=True)
 class Reply:
-    """The answer to a control request that was carried out."""
+    """The answer to a control request (refusals raise :class:`~spheretrack.errors.Refused`
+    unless ``request(..., check=False)``)."""
 
-    #: The server's confirmation, for people (``paused at step K``).
+    #: The server's confirmation or, when refused, its reason: for people (``paused at step K``).
     message: str
     #: The status after the request.
     status: RunStatus
+    #: Whether it was carried out.
+    ok: bool = True
 
 
 @dataclass(frozen=True, repr=False)
@@ -609,7 +612,7 @@ class Client:
         if check and response.ok != 1:
             name = kind.wire_name if isinstance(kind, w.ControlKind) else f"kind {int(kind)}"
             raise Refused(name, message)
-        return Reply(message, RunStatus.from_wire(response.status))
+        return Reply(message, RunStatus.from_wire(response.status), response.ok == 1)
 
     def _request_raw(
         self,
