@@ -1,13 +1,19 @@
-//! Closed-loop latency: a lockstep step with one external controller process (N = 6), against a
-//! raw iceoryx2 ping-pong between two processes that waits the same way (event-based wake-ups on
-//! both sides) and, for reference, one that busy-spins. All in one run.
+//! Closed-loop latency: a lockstep step with one external controller process (N = 6), with the
+//! server and the controller waiting by blocking, spinning or both (`--wait`), against a raw
+//! iceoryx2 ping-pong between two processes that waits by event wake-ups and one that
+//! busy-spins (the floor). Then `sim-demo`'s whole closed loop (server, controller, recorder)
+//! idle and beside a CPU hog on both cores that the benchmark starts and stops, with the
+//! controller and recorder batched (the default) and waited for at every step (the previous
+//! design). All in one run.
 //!
 //!     cargo build --release --workspace --bins && cargo bench -p spheretrack-clients --bench closed_loop
 //!
-//! Prints round-trip percentiles (µs) and steps per second; `--quick` does 500 round trips.
+//! Prints round-trip percentiles (µs), steps per second and wall times; `--quick` does 500
+//! round trips and skips the demo.
 
 use hdrhistogram::Histogram;
 use sim_client::sim_protocol::iceoryx2::prelude::*;
+use sim_client::sim_protocol::WaitStrategy;
 use sim_client::{Connection, Policy};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -125,13 +131,20 @@ fn ping_pong(rounds: usize, spin: bool) -> Histogram<u64> {
     h
 }
 
-fn lockstep(rounds: usize) -> Histogram<u64> {
+/// A workspace binary beside this benchmark's folder.
+fn sibling(name: &str) -> std::path::PathBuf {
     let exe = std::env::current_exe().unwrap();
-    let server = exe.parent().and_then(|d| d.parent()).unwrap().join("sim-server");
-    assert!(server.exists(), "{} is missing: cargo build --release --workspace --bins", server.display());
-    let prefix = format!("ls_{}_", std::process::id());
+    let path = exe.parent().and_then(|d| d.parent()).unwrap().join(name);
+    assert!(path.exists(), "{} is missing: cargo build --release --workspace --bins", path.display());
+    path
+}
+
+fn lockstep(rounds: usize, wait: WaitStrategy) -> Histogram<u64> {
+    let server = sibling("sim-server");
+    let prefix = format!("ls_{}_{}_", std::process::id(), wait.to_string().replace(':', ""));
     let child = Command::new(&server)
         .args(["serve", "--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"])
+        .args(["--wait", &wait.to_string()])
         // Far beyond the rounds measured: at --until the server holds and the loop would stall.
         .args(["--until", "100000"])
         .args(["--instance", "bench", "--prefix", &prefix])
@@ -141,6 +154,7 @@ fn lockstep(rounds: usize) -> Histogram<u64> {
         .unwrap();
     let mut child = KillOnDrop(child);
     let mut conn = Connection::connect("bench", Some(&prefix), 9, Duration::from_secs(10)).unwrap();
+    conn.set_wait(wait);
     conn.join(Duration::from_secs(5), Policy::Abort).unwrap();
     let mut h = histogram();
     let mut previous: Option<Instant> = None;
@@ -182,14 +196,65 @@ fn main() {
     let rounds = if quick { 500 } else { 20_000 };
     let events = ping_pong(rounds, false);
     let spin = ping_pong(rounds, true);
-    let step = lockstep(rounds);
+    let waits = [WaitStrategy::Block, WaitStrategy::Hybrid(Duration::from_micros(200)), WaitStrategy::Spin];
+    let steps: Vec<Histogram<u64>> = waits.iter().map(|w| lockstep(rounds, *w)).collect();
     println!("closed-loop round trips, two processes, {rounds} each:");
     report("raw iceoryx2 ping-pong, event wake-ups", &events);
     report("raw iceoryx2 ping-pong, busy-spinning", &spin);
-    report("sim-server lockstep step (N = 6)", &step);
+    for (w, h) in waits.iter().zip(&steps) {
+        report(&format!("sim-server lockstep step (N = 6), --wait {w}"), h);
+    }
     println!(
-        "lockstep / raw (event): p50 {:.2}x, mean {:.2}x",
-        step.value_at_quantile(0.5) as f64 / events.value_at_quantile(0.5) as f64,
-        step.mean() / events.mean()
+        "lockstep (block) / raw (event): p50 {:.2}x, mean {:.2}x; lockstep (spin) / raw (spin): p50 {:.2}x",
+        steps[0].value_at_quantile(0.5) as f64 / events.value_at_quantile(0.5) as f64,
+        steps[0].mean() / events.mean(),
+        steps[2].value_at_quantile(0.5) as f64 / spin.value_at_quantile(0.5) as f64,
     );
+    if !quick {
+        demo_under_contention();
+    }
+}
+
+/// `sim-demo`'s wall time idle and beside a busy loop on every core, per design.
+fn demo_under_contention() {
+    let demo = sibling("sim-demo");
+    let run = |args: &[&str]| {
+        let out = std::env::temp_dir().join(format!("closed_loop_demo_{}", std::process::id()));
+        let t = Instant::now();
+        let status = Command::new(&demo)
+            .args(["--out", out.to_str().unwrap()])
+            .args(args)
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success(), "sim-demo {args:?} failed");
+        let _ = std::fs::remove_dir_all(&out);
+        t.elapsed().as_secs_f64()
+    };
+    let hogged = |args: &[&str]| {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let hogs: Vec<_> = (0..cores)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        std::hint::spin_loop();
+                    }
+                })
+            })
+            .collect();
+        let t = run(args);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        hogs.into_iter().for_each(|h| h.join().unwrap());
+        t
+    };
+    println!("sim-demo (t = 200, 20 000 lockstep steps), wall seconds, idle and beside a busy loop per core:");
+    for (name, args) in [
+        ("batched (default)", &[][..]),
+        ("every step (--ahead 0 --snapshot-buffer 1)", &["--ahead", "0", "--snapshot-buffer", "1"][..]),
+    ] {
+        let (idle, hog) = (run(args), hogged(args));
+        println!("  {name:<45} idle {idle:>7.2} s  hogged {hog:>7.2} s  ratio {:>6.1}x", hog / idle);
+    }
 }

@@ -187,7 +187,7 @@ impl Ports {
         let wake = sim_protocol::event_service(node, inst, "wake", Side::Client).map_err(failed("wake event"))?;
         // A full service is not a missing server: say which limit was hit.
         Ok(Ports {
-            snapshots: snapshots.subscriber_builder().create().map_err(|e| match e {
+            snapshots: snapshots.subscriber_builder().buffer_size(1).create().map_err(|e| match e {
                 SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
                     full("snapshot subscribers", snapshots.static_config().max_subscribers())
                 }
@@ -246,6 +246,10 @@ pub struct Connection {
     evicted_at: Option<u64>,
     /// How `next_snapshot` waits.
     wait: WaitStrategy,
+    /// Whether `next_snapshot` returns every snapshot in order (see [`Connection::record`]).
+    recording: bool,
+    /// The instance, to open a recording subscriber.
+    instance: Instance,
 }
 
 impl Connection {
@@ -290,6 +294,8 @@ impl Connection {
             acks: Vec::new(),
             evicted_at: None,
             wait: WaitStrategy::Block,
+            recording: false,
+            instance: inst,
         };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
@@ -311,6 +317,40 @@ impl Connection {
     /// The server's run information (it changes only with a restart of the server).
     pub fn info(&self) -> &RunInfo {
         &self.info
+    }
+
+    /// Registers as `client_id` (≠ 0) with the server, as `connect` does for a non-zero id; for a
+    /// client that first sets itself up (say, [`Connection::record`]) and then wants to be
+    /// counted in the status.
+    pub fn register(&mut self, client_id: u64) -> Result<(), ClientError> {
+        self.control_ok(ControlRequest::new(ControlKind::Register).with_client(client_id), "register")?;
+        self.client_id = client_id;
+        Ok(())
+    }
+
+    /// From now on, [`Connection::next_snapshot`] returns every snapshot in order instead of the
+    /// newest, without taking part in lockstep: the server keeps up to its `--snapshot-buffer`
+    /// snapshots for this client, so a recorder that wakes up late still reads every step (a
+    /// recorder more than that many steps behind misses the oldest, counted in
+    /// [`Connection::missed_steps`]).
+    pub fn record(&mut self) -> Result<(), ClientError> {
+        let k = self.info.snapshot_buffer as usize;
+        if k < 2 {
+            return Err(ClientError::Invalid(
+                "the server keeps only the newest snapshot per subscriber: start it with --snapshot-buffer K (say 256) to record every step without lockstep".into(),
+            ));
+        }
+        let service = sim_protocol::snapshot_service(&self.node, &self.instance, Side::Client)
+            .map_err(|e| ClientError::Ipc(format!("snapshot service: {e}")))?;
+        let recorder = service.subscriber_builder().buffer_size(k).create().map_err(|e| match e {
+            SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                full("snapshot subscribers", service.static_config().max_subscribers())
+            }
+            e => ipc("recording subscriber")(e),
+        })?;
+        self.ports.snapshots = recorder;
+        self.recording = true;
+        Ok(())
     }
 
     /// How [`Connection::next_snapshot`] waits: block (the default), spin or hybrid.
@@ -426,9 +466,15 @@ impl Connection {
                     agents: sample.payload().to_vec(),
                     received_ns: sim_protocol::monotonic_ns(),
                 });
+                if self.recording {
+                    break; // in order: the oldest unread one
+                }
             }
             if let Some(s) = newest {
                 let key = (s.header.epoch, s.header.step);
+                if self.recording && self.last == Some(key) {
+                    continue; // the history copy of one already read
+                }
                 if self.last != Some(key) {
                     if let Some((epoch, step)) = self.last {
                         if epoch == key.0 && key.1 > step + 1 {

@@ -32,15 +32,14 @@ fn gib(bytes: u64) -> String {
 }
 
 /// Refuses a snapshot service that shared memory cannot hold.
-pub fn check_shared(snapshot_bytes: u64, n: usize, max_subscribers: usize) -> Result<()> {
+pub fn check_shared(snapshot_bytes: u64, n: usize, samples: u64) -> Result<()> {
     if let Some(free) = free_in("/dev/shm") {
         if snapshot_bytes > free {
             bail!(
-                "the snapshot service needs {} of shared memory for {n} agents and --max-subscribers \
-                 {max_subscribers} ({} snapshots preallocated), and /dev/shm has {} free: lower \
-                 --max-subscribers or the number of agents, or enlarge /dev/shm",
+                "the snapshot service needs {} of shared memory for {samples} snapshots of {n} agents \
+                 (--max-subscribers × (--snapshot-buffer + 1) + 2), and /dev/shm has {} free: lower \
+                 --max-subscribers, --snapshot-buffer or the number of agents, or enlarge /dev/shm",
                 gib(snapshot_bytes),
-                2 * max_subscribers + 2,
                 gib(free)
             );
         }

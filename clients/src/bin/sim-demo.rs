@@ -25,6 +25,14 @@ struct Cli {
     /// The scenario (any built-in name or file; it is run with an external target controller).
     #[arg(long, default_value = "paper-complete-exact")]
     scenario: String,
+    /// Steps the controller sends its open-loop law ahead (`sim-drive --ahead`); 0: one input
+    /// per step, the controller is waited for every step.
+    #[arg(long, default_value_t = 32, value_name = "B")]
+    ahead: u64,
+    /// Snapshots kept for the recorder (`sim-server --snapshot-buffer`); 1: the recorder takes
+    /// part in lockstep step by step and is waited for every step.
+    #[arg(long, default_value_t = 256, value_name = "K")]
+    snapshot_buffer: u64,
 }
 
 /// A child that is killed and reaped unless it exited by itself.
@@ -90,12 +98,15 @@ fn run() -> Result<ExitCode> {
     let (journal, metrics, states) = (path("journal.txt"), path("metrics.csv"), path("states.csv"));
     let until = format!("{}", cli.until);
     let window = format!("{t0},{t1}");
+    let (ahead, snapshot_buffer) = (cli.ahead.to_string(), cli.snapshot_buffer.to_string());
+    let record: &[&str] = if cli.snapshot_buffer > 1 { &["--record"] } else { &[] };
     let common = ["--instance", "demo", "--prefix", &prefix];
     println!("sim-demo: {} with a lockstep server, sim-drive and sim-monitor (prefix {prefix})", sc.file.name);
 
     let server_args = [
         &["serve", "--scenario", &cli.scenario, "--until", &until, "--pace", "lockstep"][..],
         &["--min-participants", "2", "--target-control", "external", "--journal", &journal],
+        &["--snapshot-buffer", &snapshot_buffer],
         &common,
     ]
     .concat();
@@ -105,12 +116,18 @@ fn run() -> Result<ExitCode> {
         &[
             &common[..],
             &["--lockstep", "--metrics", &metrics, "--states", &states, "--fit-window", &window, "--print-every", "2"],
+            record,
         ]
         .concat(),
         None,
     )?;
-    let mut drive = spawn("sim-drive", &[&common[..], &["--lockstep"]].concat(), Some(&cli.out.join("drive.log")))?;
+    // Fewer wake-ups per step: the controller sends its open-loop law 32 steps ahead, and the
+    // recorder reads every step from its own queue (--snapshot-buffer) and is ready as far
+    // ahead as that queue reaches, so the server takes dozens of steps per wake-up of either.
+    let drive_args = [&common[..], &["--lockstep", "--ahead", &ahead]].concat();
+    let mut drive = spawn("sim-drive", &drive_args, Some(&cli.out.join("drive.log")))?;
     let limit = Duration::from_secs(600);
+
     wait(&mut drive, limit)?;
     wait(&mut monitor, limit)?;
     let mut ctl = Connection::connect("demo", Some(&prefix), 0, Duration::from_secs(5))?;

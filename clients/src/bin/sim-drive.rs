@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use sim_client::sim_protocol::AckStatus;
+use sim_client::sim_protocol::{self, AckStatus};
 use sim_client::{ack_status, lost, ConnectArgs, LockstepArgs};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -34,7 +34,15 @@ struct Cli {
     /// Stop after this simulated time (default: when the server reaches its --until).
     #[arg(long, value_name = "T")]
     until: Option<f64>,
+    /// Send the inputs of the next B steps at once (at most 128): the laws depend on t alone,
+    /// so the inputs, and the run's bits, are those of B = 0, but a lockstep server then takes
+    /// B + 1 steps per wake-up of this process instead of one.
+    #[arg(long, default_value_t = 0, value_name = "B")]
+    ahead: u64,
 }
+
+/// The largest `--ahead`: half the server's command queue, so a batch is never dropped.
+const MAX_AHEAD: u64 = (sim_protocol::COMMAND_QUEUE / 2) as u64;
 
 enum Law {
     Periodic(f64),
@@ -108,7 +116,13 @@ fn run() -> Result<ExitCode> {
     cli.lockstep.join_if_asked(&mut conn)?;
     let (mut sent, mut refused) = (0u64, 0u64);
     let mut last_refusal: Option<AckStatus> = None;
+    if cli.ahead > MAX_AHEAD {
+        bail!("--ahead {}: at most {MAX_AHEAD} (the server's command queue holds {})", cli.ahead, 2 * MAX_AHEAD);
+    }
+    let dt = conn.info().dt;
     let mut epoch = None;
+    // The last step an input was sent for (in this epoch).
+    let mut sent_through: Option<u64> = None;
     loop {
         let snap = conn.next_snapshot(cli.connect.timeout()).map_err(lost)?;
         let h = snap.header;
@@ -117,13 +131,19 @@ fn run() -> Result<ExitCode> {
                 "sim-drive: the server was reset or restored; driving on from step {} (epoch {})",
                 h.step, h.epoch
             );
+            sent_through = None;
         }
         epoch = Some(h.epoch);
         if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
             break;
         }
-        conn.send_input(h.step, law.at(h.t)).map_err(lost)?;
-        sent += 1;
+        // t = step·dt exactly as the server computes it, so every input is that of B = 0.
+        let from = sent_through.map_or(h.step, |s| (s + 1).max(h.step));
+        for step in from..=h.step + cli.ahead {
+            conn.send_input(step, law.at(step as f64 * dt)).map_err(lost)?;
+            sent += 1;
+        }
+        sent_through = Some(h.step + cli.ahead);
         for ack in conn.acks().map_err(lost)? {
             if ack_status(&ack) == Some(AckStatus::UnknownClient) {
                 bail!(

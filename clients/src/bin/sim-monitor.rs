@@ -41,6 +41,13 @@ struct Cli {
     /// Stop after this simulated time (default: when the server reaches its --until).
     #[arg(long, value_name = "T")]
     until: Option<f64>,
+    /// Read every snapshot in order without taking part in lockstep (the server must keep
+    /// snapshots for it: `sim-server serve --snapshot-buffer K`); the server then never waits
+    /// for this recorder, which misses steps only when more than K behind.
+    /// With `--lockstep` too, the server waits for this recorder only when it is the queue's
+    /// length behind: every step recorded, hardly any waiting.
+    #[arg(long)]
+    record: bool,
 }
 
 struct Recorder {
@@ -72,13 +79,25 @@ fn run() -> Result<ExitCode> {
         .and_then(|(a, b)| Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?)))
         .filter(|(a, b)| a < b)
         .context("--fit-window must be t0,t1 with t0 < t1")?;
-    let mut conn = cli.connect.connect(if cli.lockstep.lockstep { cli.id } else { 0 })?;
+    let mut conn = cli.connect.connect(if cli.lockstep.lockstep || cli.record { cli.id } else { 0 })?;
     let info = *conn.info();
     let spec = model_spec(&info)?;
     let every = ((cli.every / info.dt).round() as u64).max(1);
     let mut metrics = cli.metrics.as_ref().map(|p| Recorder::create(p, &records::metrics_header())).transpose()?;
     let mut states = cli.states.as_ref().map(|p| Recorder::create(p, records::STATES_HEADER)).transpose()?;
+    // The recorder is in place before this client joins, so a server that waits for it
+    // (`--min-participants`) loses no step.
+    let credit = if cli.record {
+        conn.record()?;
+        conn.info().snapshot_buffer as u64
+    } else {
+        0
+    };
     cli.lockstep.join_if_asked(&mut conn)?;
+    // Recording in lockstep: ready through as many steps as the queue holds beyond the last
+    // one read, renewed at half; the server waits for this recorder only when it is that far
+    // behind, and no snapshot is ever overwritten unread.
+    let mut ready_through: Option<u64> = None;
 
     let mut samples: Vec<(f64, f64)> = Vec::new();
     let mut predicted: Option<Prediction> = None;
@@ -113,7 +132,16 @@ fn run() -> Result<ExitCode> {
             }
         }
         if cli.lockstep.lockstep {
-            conn.send_done(h.step).map_err(lost)?;
+            if credit >= 4 {
+                if ready_through.is_none_or(|r| h.step + credit / 2 >= r) {
+                    // Snapshot k read: the queue can take the snapshots k+1 ..= k+credit−1.
+                    let through = h.step + credit - 2;
+                    conn.send_done(through).map_err(lost)?;
+                    ready_through = Some(through);
+                }
+            } else {
+                conn.send_done(h.step).map_err(lost)?;
+            }
         }
         if last_print.elapsed() >= Duration::from_secs_f64(cli.print_every.max(0.01)) {
             last_print = Instant::now();

@@ -126,11 +126,14 @@ impl Instance {
 pub struct Limits {
     /// Snapshot subscribers (`--max-subscribers`); shared memory is preallocated for each.
     pub max_subscribers: usize,
+    /// The most snapshots a subscriber may have queued (`--snapshot-buffer`): 1 keeps only the
+    /// newest; a recorder asks for up to this many, to read every step in order.
+    pub snapshot_buffer: usize,
 }
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits { max_subscribers: DEFAULT_MAX_SUBSCRIBERS }
+        Limits { max_subscribers: DEFAULT_MAX_SUBSCRIBERS, snapshot_buffer: 1 }
     }
 }
 
@@ -146,11 +149,17 @@ impl Limits {
         self.clients() + 2
     }
 
-    /// The shared memory the snapshot service preallocates for `n` agents, in bytes: iceoryx2
-    /// reserves `max_subscribers × (buffer 1 + borrowed 1) + history 1 + loaned 1` samples of
-    /// the header and `n` agents each (the 64 bytes of iceoryx2's own header included).
+    /// The snapshots the service preallocates: `max_subscribers × (snapshot_buffer + borrowed
+    /// 1) + history 1 + loaned 1`.
+    pub fn snapshot_samples(&self) -> u64 {
+        self.max_subscribers as u64 * (self.snapshot_buffer as u64 + 1) + 2
+    }
+
+    /// The shared memory the snapshot service preallocates for `n` agents, in bytes:
+    /// [`Limits::snapshot_samples`] of the header and `n` agents each (the 64 bytes of
+    /// iceoryx2's own header included).
     pub fn snapshot_bytes(&self, n: usize) -> u64 {
-        let samples = 2 * self.max_subscribers as u64 + 2;
+        let samples = self.snapshot_samples();
         let sample =
             64 + core::mem::size_of::<SnapshotHeader>() as u64 + n as u64 * core::mem::size_of::<AgentState>() as u64;
         samples.saturating_mul(sample)
@@ -212,8 +221,10 @@ pub fn open_failure(e: &ServiceError) -> OpenFailure {
     OpenFailure::Unusable
 }
 
-/// The snapshot service: history 1 so a late joiner gets the newest snapshot at once, buffer 1
-/// with safe overflow so a slow subscriber never slows the server (it sees the newest).
+/// The snapshot service: history 1 so a late joiner gets the newest snapshot at once, safe
+/// overflow so a slow subscriber never slows the server. A subscriber keeps 1 snapshot (it sees
+/// the newest) or, as a recorder, up to [`Limits::snapshot_buffer`] (it reads every step in order
+/// as long as it keeps within that many).
 pub fn snapshot_service(
     node: &Node<ipc::Service>,
     instance: &Instance,
@@ -225,13 +236,14 @@ pub fn snapshot_service(
         .user_header::<SnapshotHeader>()
         .max_publishers(1)
         .history_size(1)
-        .subscriber_max_buffer_size(1)
         .subscriber_max_borrowed_samples(1)
         .enable_safe_overflow(true);
     Ok(match side {
-        Side::Server(limits) => {
-            builder.max_subscribers(limits.max_subscribers).max_nodes(limits.nodes()).open_or_create()?
-        }
+        Side::Server(limits) => builder
+            .max_subscribers(limits.max_subscribers)
+            .subscriber_max_buffer_size(limits.snapshot_buffer.max(1))
+            .max_nodes(limits.nodes())
+            .open_or_create()?,
         Side::Client => builder.open()?,
     })
 }

@@ -218,8 +218,8 @@ wire_struct! {
         pub max_u: f64,
         /// The most snapshot subscribers the server admits (`--max-subscribers`).
         pub max_subscribers: u32,
-        /// Explicit padding (0).
-        pub _pad: u32,
+        /// The most snapshots a recorder may have queued (`--snapshot-buffer`; 1: newest only).
+        pub snapshot_buffer: u32,
         /// Shared memory the snapshot service preallocates, in bytes.
         pub snapshot_bytes: u64,
         /// The scenario's name: UTF-8, NUL-padded.
@@ -248,7 +248,7 @@ impl Default for RunInfo {
             target_u: [0.0; 3],
             max_u: 0.0,
             max_subscribers: 0,
-            _pad: 0,
+            snapshot_buffer: 0,
             snapshot_bytes: 0,
             scenario: [0; NAME_LEN],
         }

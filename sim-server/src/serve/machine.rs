@@ -612,7 +612,7 @@ fn run_info(sc: &Scenario, world: &World, settings: &Settings) -> RunInfo {
         target_u,
         max_u: settings.max_u,
         max_subscribers: settings.limits.max_subscribers as u32,
-        _pad: 0,
+        snapshot_buffer: settings.limits.snapshot_buffer as u32,
         snapshot_bytes: settings.limits.snapshot_bytes(spec.n),
         scenario: sim_protocol::encode_text_lossy(&sc.file.name),
     }

@@ -90,8 +90,14 @@ pub struct ServeArgs {
     /// shared memory for two snapshots (`sim-ctl info` shows the total).
     #[arg(long, default_value_t = sim_protocol::DEFAULT_MAX_SUBSCRIBERS, value_name = "N")]
     max_subscribers: usize,
+    /// Snapshots a recorder (`sim-monitor --record`) may have queued, so that it reads every
+    /// step without being a lockstep participant; costs that many snapshots per subscriber.
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    snapshot_buffer: usize,
 }
 
+/// The largest `--snapshot-buffer` (the command and ack queues are of this order too).
+const MAX_SNAPSHOT_BUFFER: usize = 4096;
 /// Waits shorter than this are slept, not waited on the wake event.
 const PRECISE_SLEEP: Duration = Duration::from_millis(2);
 /// How often a fast run looks for SIGINT/SIGTERM and dead nodes.
@@ -114,9 +120,12 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     let external = args.target_control == TargetControl::External;
     let extra: Vec<String> = if external { vec!["target_law=\"external\"".into()] } else { vec![] };
     let sc = args.scenario.load(&extra)?;
-    let limits = Limits { max_subscribers: args.max_subscribers };
+    if !(1..=MAX_SNAPSHOT_BUFFER).contains(&args.snapshot_buffer) {
+        bail!("--snapshot-buffer must be 1 to {MAX_SNAPSHOT_BUFFER}, got {}", args.snapshot_buffer);
+    }
+    let limits = Limits { max_subscribers: args.max_subscribers, snapshot_buffer: args.snapshot_buffer };
     let n = sc.model.n();
-    crate::memory::check_shared(limits.snapshot_bytes(n), n, limits.max_subscribers)?;
+    crate::memory::check_shared(limits.snapshot_bytes(n), n, limits.snapshot_samples())?;
     let instance = Instance::new(&args.instance, args.prefix.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let stale = remove_stale_nodes(&instance.config)?;
     if stale > 0 {

@@ -489,6 +489,20 @@ def _make_config(prefix: str | None) -> Any:
     return cfg
 
 
+def parse_wait(wait: str) -> float:
+    """How long a wait polls before it blocks, in seconds, from ``block`` (0), ``spin`` (for
+    ever), ``hybrid`` (200 µs) or ``hybrid:US`` (as the Rust clients' ``--wait``)."""
+    if wait == "block":
+        return 0.0
+    if wait == "spin":
+        return math.inf
+    if wait == "hybrid":
+        return 200e-6
+    if wait.startswith("hybrid:") and wait[7:].isdigit():
+        return int(wait[7:]) * 1e-6
+    raise ValueError(f"wait `{wait}`: use block, spin, hybrid or hybrid:MICROSECONDS")
+
+
 class _Absent(Exception):
     """A service does not exist (yet)."""
 
@@ -531,8 +545,11 @@ class Client:
     collected and at interpreter exit, so a script that exits leaves no iceoryx2 node behind.
     """
 
-    def __init__(self, ports: _Ports, instance: str, prefix: str, client_id: int, request_timeout: float) -> None:
+    def __init__(
+        self, ports: _Ports, instance: str, prefix: str, client_id: int, request_timeout: float, spin: float = 0.0
+    ) -> None:
         self._p = ports
+        self._spin = spin
         self._finalizer = weakref.finalize(self, ports.close)
         self.instance = instance
         self.prefix = prefix
@@ -774,6 +791,8 @@ class Client:
                 next_check = now + _LIVENESS_PERIOD
                 if self._server_gone():
                     raise ServerLost(f"its process is gone (no snapshot for {now - start:.2f} s)")
+            if now - start < self._spin:
+                continue  # poll again (wait="spin" or "hybrid")
             wait = min(deadline - now, next_check - now)
             failure = None
             try:
@@ -946,13 +965,16 @@ def connect(
     register: bool = True,
     snapshots: bool = True,
     request_timeout: float = 5.0,
+    wait: str = "block",
 ) -> Client:
     """Connects to the server of ``instance`` under the iceoryx2 ``prefix`` (default ``iox2_``),
     retrying for ``timeout`` seconds while its services do not exist, then checks that it speaks
     this package's protocol (schema and protocol hash) and, for ``client_id`` ≥ 1, registers as
     a command source (unless ``register`` is false). ``client_id`` 0 is a pure observer.
     ``snapshots=False`` opens no snapshot subscriber (a control-only client, not counted against
-    ``--max-subscribers``).
+    ``--max-subscribers``). ``wait`` is how :meth:`Client.snapshot` waits: ``block`` on the
+    server's notification (the default), ``spin`` (poll, burning a core), or ``hybrid[:US]``
+    (poll for US µs, 200 by default, then block), as the Rust clients' ``--wait``.
 
     Raises :class:`~spheretrack.errors.NotFound`, :class:`~spheretrack.errors.Full`,
     :class:`~spheretrack.errors.Incompatible`, :class:`~spheretrack.errors.Timeout` or
@@ -962,6 +984,7 @@ def connect(
         raise ValueError(f"instance `{instance}`: must be non-empty and contain no `/`")
     if not 0 <= client_id <= _U64:
         raise ValueError(f"client_id {client_id}: must be a u64")
+    spin = parse_wait(wait)
     iox2.set_log_level(iox2.LogLevel.Error)
     cfg = _make_config(prefix)
     node = (
@@ -974,7 +997,7 @@ def connect(
     )
     start = time.monotonic()
     ports = _Ports(node)
-    client = Client(ports, instance, prefix or DEFAULT_PREFIX, client_id, request_timeout)
+    client = Client(ports, instance, prefix or DEFAULT_PREFIX, client_id, request_timeout, spin)
     try:
         _open_ports(node, ports, instance, prefix or DEFAULT_PREFIX, timeout, snapshots)
         client._server_ids = client._server_nodes()
