@@ -1,6 +1,6 @@
 """Benchmarks of the Python client (figures, not tests; see BENCHMARKS.md).
 
-    python clients/python/bench/bench.py roundtrip [--steps 20000] [--wait block|spin|hybrid[:US]]
+    python clients/python/bench/bench.py roundtrip [--steps 20000] [--wait W] [--server-wait W]
     python clients/python/bench/bench.py view [--n 1000000]
 
 ``roundtrip``: a lockstep server (N = 6, external target) driven from Python; one round trip is
@@ -73,8 +73,9 @@ def percentiles(ns: np.ndarray) -> dict[str, float]:
     }
 
 
-def roundtrip(steps: int, warmup: int, wait: str) -> dict[str, object]:
+def roundtrip(steps: int, warmup: int, wait: str, server_wait: str) -> dict[str, object]:
     args = ["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"]
+    args += ["--wait", server_wait]
     with server(*args, "--until", str(math.ceil((steps + warmup + 10) * 0.01))) as prefix:
         with spheretrack.connect("bench", prefix, timeout=20.0, client_id=1, wait=wait) as client:
             client.join_lockstep(5000, "abort")
@@ -168,11 +169,12 @@ def main() -> int:
     r.add_argument("--steps", type=int, default=20000)
     r.add_argument("--warmup", type=int, default=1000)
     r.add_argument("--wait", default="block", help="block, spin, hybrid or hybrid:US (the client's waits)")
+    r.add_argument("--server-wait", default="block", help="the server's --wait")
     v = sub.add_parser("view", help="snapshot view vs copy at large N")
     v.add_argument("--n", type=int, default=1_000_000)
     v.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
-    result = roundtrip(args.steps, args.warmup, args.wait) if args.what == "roundtrip" else view(args.n, args.repeats)
+    result = roundtrip(args.steps, args.warmup, args.wait, args.server_wait) if args.what == "roundtrip" else view(args.n, args.repeats)
     print(json.dumps({args.what: result}, indent=2))
     return 0
 

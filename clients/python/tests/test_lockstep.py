@@ -4,6 +4,7 @@ acks of a driven run."""
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -95,3 +96,28 @@ def test_hold_policy_steps_without_the_participant(servers: Servers) -> None:
         client.join_lockstep(20, "hold")
         steps = {client.snapshot(timeout=10.0).step for _ in range(3)}
         assert len(steps) == 3, "the server stepped on after each 20 ms deadline"
+
+
+@pytest.mark.parametrize("wait", ["spin", "hybrid:50"])
+def test_polling_waits_see_every_step(servers: Servers, wait: str) -> None:
+    server = servers.start("--scenario", "paper-complete-exact", "--pace", "lockstep", "--until", "2")
+    with server.connect(client_id=6, wait=wait) as client:
+        client.join_lockstep(5000, "abort")
+        steps = []
+        while True:
+            with client.snapshot(timeout=10.0) as s:
+                steps.append(s.step)
+                if s.finished:
+                    break
+                client.done(s.step)
+        assert steps == list(range(201))
+        client.pause()
+        start = time.monotonic()
+        with pytest.raises(spheretrack.Timeout):
+            client.snapshot(timeout=0.3)  # a spinning wait still ends at its deadline
+        assert time.monotonic() - start >= 0.3
+
+
+def test_a_bad_wait_is_refused_before_any_ipc() -> None:
+    with pytest.raises(ValueError, match="use block, spin, hybrid or hybrid:MICROSECONDS"):
+        spheretrack.connect("x", "stpy_unused_", wait="busy")
