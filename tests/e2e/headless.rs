@@ -180,7 +180,7 @@ fn sizes_that_cannot_fit_are_refused_with_the_figures_not_an_abort() {
         "st_toolarge_",
     ]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("of shared memory for 1000000 agents and --max-subscribers 400"), "{}", stderr(&out));
+    assert!(stderr(&out).contains("of shared memory for 802 snapshots of 1000000 agents"), "{}", stderr(&out));
 }
 
 #[test]
