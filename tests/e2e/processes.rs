@@ -372,4 +372,20 @@ fn sim_demo_runs_the_main_job_end_to_end() {
     for f in ["decay.png", "decay.svg", "sphere.png", "sphere.svg", "metrics.csv", "states.csv", "journal.txt"] {
         assert!(std::path::Path::new(&out).join(f).exists(), "{f} missing");
     }
+    // The recorder, batched (it reads from its queue), missed no step: a row every 0.1.
+    assert!(stdout.contains("missed steps 0"), "{stdout}");
+    let metrics = std::fs::read_to_string(std::path::Path::new(&out).join("metrics.csv")).unwrap();
+    let steps: Vec<u64> = metrics.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+    assert_eq!(steps, (0..=600).map(|i| 10 * i).collect::<Vec<u64>>());
+    // Batching changes the wake-ups, not the bits: the per-step design gives the same hashes.
+    let per_step = g.path("per-step-out");
+    let args = ["--out", &per_step, "--until", "60", "--ahead", "0", "--snapshot-buffer", "1"];
+    let result = run_with_watchdog(Command::new(bin("sim-demo")).args(args), WATCHDOG);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let hashes = |dir: &str| {
+        let journal = std::fs::read_to_string(std::path::Path::new(dir).join("journal.txt")).unwrap();
+        journal.lines().filter(|l| l.starts_with("hash ")).map(String::from).collect::<Vec<_>>()
+    };
+    assert_eq!(hashes(&out).len(), 6001);
+    assert_eq!(hashes(&out), hashes(&per_step));
 }
