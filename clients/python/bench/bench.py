@@ -102,7 +102,7 @@ def roundtrip(steps: int, warmup: int, wait: str, server_wait: str) -> dict[str,
 
 
 def view(n: int, repeats: int) -> dict[str, object]:
-    need = (2 * 1 + 2) * (64 + 432 + 48 * n)  # --max-subscribers 1 (PROTOCOL.md 3.2)
+    need = (1 * (1 + 1) + 2) * (64 + 432 + 48 * n)  # S·(K + 1) + 2 samples, S = K = 1 (PROTOCOL.md 3.2)
     st = os.statvfs("/dev/shm")
     free = st.f_bavail * st.f_frsize
     if need > 0.8 * free:

@@ -121,3 +121,38 @@ def test_polling_waits_see_every_step(servers: Servers, wait: str) -> None:
 def test_a_bad_wait_is_refused_before_any_ipc() -> None:
     with pytest.raises(ValueError, match="use block, spin, hybrid or hybrid:MICROSECONDS"):
         spheretrack.connect("x", "stpy_unused_", wait="busy")
+
+
+def test_a_recorder_reads_every_step_in_order_without_lockstep(servers: Servers) -> None:
+    server = servers.start("--scenario", "paper-complete-exact", "--paused", "--snapshot-buffer", "256")
+    with server.connect() as client:
+        assert client.info.snapshot_buffer == 256
+        assert client.record() == 256 and client.recording
+        client.run_until(200)  # 200 steps at full speed, far faster than this reader
+        steps = [client.snapshot(timeout=10.0).step for _ in range(201)]
+        assert steps == list(range(201)) and client.missed_steps == 0
+
+
+def test_a_lockstep_recorder_with_credit_is_never_overwritten(servers: Servers) -> None:
+    server = servers.start("--scenario", "paper-complete-exact", "--pace", "lockstep", "--snapshot-buffer", "8", "--until", "5")
+    with server.connect(client_id=8) as client:
+        k = client.record()
+        client.join_lockstep(5000, "abort")
+        steps = []
+        while True:
+            with client.snapshot(timeout=10.0) as s:
+                steps.append(s.step)
+                assert spheretrack.state_hash(s) == s.state_hash
+                if s.finished:
+                    break
+                if s.step % 50 == 0:
+                    time.sleep(0.01)  # a slow moment: the server runs ahead by its credit only
+                client.done(s.step + k - 2)
+        assert steps == list(range(501)) and client.missed_steps == 0
+
+
+def test_recording_needs_a_snapshot_buffer(servers: Servers) -> None:
+    server = servers.start("--scenario", "paper-complete-exact", "--paused")
+    with server.connect() as client:
+        with pytest.raises(spheretrack.SpheretrackError, match="start it with --snapshot-buffer K"):
+            client.record()

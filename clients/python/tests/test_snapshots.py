@@ -110,7 +110,8 @@ def test_header_fields_are_typed_and_consistent(servers: Servers) -> None:
         assert info.scenario == "paper-complete-exact" and info.n == 6 and info.dt == 0.01
         assert info.law is spheretrack.LawKind.EXACT and info.external_target
         assert info.c_p == 0.1 and info.max_subscribers == 8
-        assert info.snapshot_bytes == (2 * 8 + 2) * (64 + 432 + 48 * 6)
+        assert info.snapshot_buffer == 1  # S·(K + 1) + 2 snapshots of 64 + 432 + 48·N bytes
+        assert info.snapshot_bytes == (8 * (1 + 1) + 2) * (64 + 432 + 48 * 6)
         s = client.snapshot(timeout=10.0)
         assert s.step == 0 and s.epoch == 0 and s.dt == 0.01
         assert s.flags == spheretrack.Flag.PAUSED | spheretrack.Flag.EXTERNAL and s.paused

@@ -18,7 +18,7 @@ SCHEMA = 2
 
 #: The protocol hash PROTOCOL.md states for schema 2. :data:`PROTOCOL_HASH` is computed from the
 #: mirrors; a test checks that the two agree.
-SPEC_PROTOCOL_HASH = 0x8BC0FA43DC439868
+SPEC_PROTOCOL_HASH = 0x1E7A34B36F84D8ED
 
 TEXT_LEN = 192
 NAME_LEN = 64
@@ -145,7 +145,7 @@ class RunInfo(_Wire):
         ("target_u", _f64 * 3),
         ("max_u", _f64),
         ("max_subscribers", _u32),
-        ("_pad", _u32),
+        ("snapshot_buffer", _u32),
         ("snapshot_bytes", _u64),
         ("scenario", _u8 * NAME_LEN),
     ]

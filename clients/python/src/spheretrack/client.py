@@ -117,6 +117,8 @@ class RunInfo:
     target_u: tuple[float, float, float]
     max_u: float
     max_subscribers: int
+    #: K, the most snapshots a recorder may have queued (``--snapshot-buffer``; 1: newest only).
+    snapshot_buffer: int
     snapshot_bytes: int
     scenario: str
 
@@ -142,6 +144,7 @@ class RunInfo:
             target_u=(i.target_u[0], i.target_u[1], i.target_u[2]),
             max_u=i.max_u,
             max_subscribers=i.max_subscribers,
+            snapshot_buffer=i.snapshot_buffer,
             snapshot_bytes=i.snapshot_bytes,
             scenario=w.decode_text(i.scenario),
         )
@@ -563,6 +566,7 @@ class Client:
         self._acks: deque[Ack] = deque(maxlen=65536)
         self._server_ids: set[int] = set()
         self._info: RunInfo | None = None
+        self._recording = False
 
     # -- lifetime -------------------------------------------------------------------------
 
@@ -756,8 +760,8 @@ class Client:
     # -- snapshots ------------------------------------------------------------------------
 
     def snapshot(self, timeout: float = 5.0) -> Snapshot:
-        """The newest snapshot, waiting up to ``timeout`` seconds for one newer than the last
-        returned. Releases the previously returned snapshot first (the server lends each
+        """The newest snapshot (after :meth:`record`: the next in order), waiting up to
+        ``timeout`` seconds for one newer than the last returned. Releases the previously returned snapshot first (the server lends each
         subscriber one sample at a time).
 
         Raises :class:`~spheretrack.errors.Evicted` when this lockstep participant was evicted,
@@ -807,20 +811,23 @@ class Client:
                 raise IpcError(f"wait for a snapshot: {failure}")
 
     def _receive(self, p: _Ports) -> Snapshot | None:
-        """The newest sample as a snapshot if it is new, else None."""
+        """The newest sample (a recorder: the oldest unread one) as a snapshot if it is new, else
+        None."""
         sample = p.snapshots.receive()
+        while sample is not None:
+            if not self._recording and p.snapshots.has_samples():
+                # Newest only. One sample may be borrowed: drop this one before the next.
+                sample.delete()
+                sample = p.snapshots.receive()
+                continue
+            header = _copy(w.SnapshotHeader, sample.user_header_ptr)
+            key = (int(header.epoch), int(header.step))
+            if key != self._last:
+                break
+            # Already returned: the history copy a new subscriber gets.
+            sample.delete()
+            sample = p.snapshots.receive() if self._recording else None
         if sample is None:
-            return None
-        while p.snapshots.has_samples():  # one sample may be borrowed: drop it before the next
-            sample.delete()
-            nxt = p.snapshots.receive()
-            if nxt is None:
-                return None
-            sample = nxt
-        header = _copy(w.SnapshotHeader, sample.user_header_ptr)
-        key = (int(header.epoch), int(header.step))
-        if key == self._last:
-            sample.delete()
             return None
         if self._last is not None and self._last[0] == key[0] and key[1] > self._last[1] + 1:
             self.missed_steps += key[1] - self._last[1] - 1
@@ -833,6 +840,43 @@ class Client:
         snap = Snapshot(header, view, sample, _monotonic_ns())
         p.current = snap
         return snap
+
+    def record(self) -> int:
+        """From now on :meth:`snapshot` returns every snapshot in order, oldest first, instead
+        of the newest: the server keeps up to its ``--snapshot-buffer`` K snapshots for this
+        client, so a recorder that looks late still reads every step (more than K behind, it
+        misses the oldest, counted in ``missed_steps``). Returns K.
+
+        In lockstep, a recorder that has read snapshot k may send ``done(k + K - 2)``: the
+        server then never overwrites a snapshot it has not read, and waits for it only when it
+        is that far behind (PROTOCOL.md 3.2)."""
+        p = self._ports()
+        k = self.info.snapshot_buffer
+        if k < 2:
+            raise SpheretrackError(
+                "the server keeps only the newest snapshot per subscriber: start it with "
+                "--snapshot-buffer K (say 256) to record every step without lockstep"
+            )
+        if p.snapshot_service is None:
+            raise ValueError("record(): this client connected with snapshots=False")
+        if p.current is not None:
+            p.current.release()
+            p.current = None
+        old, p.snapshots = p.snapshots, None
+        old.delete()
+        p.snapshots = _port(
+            "snapshot subscribers",
+            p.snapshot_service.static_config.max_subscribers,
+            "ExceedsMaxSupportedSubscribers",
+            p.snapshot_service.subscriber_builder().buffer_size(k),
+        )
+        self._recording = True
+        return k
+
+    @property
+    def recording(self) -> bool:
+        """Whether :meth:`record` made this client read every snapshot in order."""
+        return self._recording
 
     # -- commands and acks ----------------------------------------------------------------
 
