@@ -70,11 +70,14 @@ def test_two_driven_lockstep_runs_have_the_same_hashes(servers: Servers) -> None
 def test_an_evicted_participant_is_told_by_its_next_snapshot(servers: Servers) -> None:
     server = servers.start("--scenario", "paper-complete-exact", "--pace", "lockstep")
     with server.connect(client_id=9) as client:
-        client.join_lockstep(50, "evict")
+        client.join_lockstep(5000, "evict")
         s = client.snapshot(timeout=10.0)
         client.done(s.step)
         s = client.snapshot(timeout=10.0)
-        # Now say nothing for step 1: the server evicts after 50 ms.
+        assert s.step == 1
+        # Now a 50 ms deadline, and nothing for step 1: the server evicts (at once, or 50 ms
+        # after it started waiting for step 1).
+        client.join_lockstep(50, "evict")
         with pytest.raises(spheretrack.Evicted) as err:
             for _ in range(100):
                 client.snapshot(timeout=5.0)
