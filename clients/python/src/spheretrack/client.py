@@ -761,8 +761,8 @@ class Client:
 
     def snapshot(self, timeout: float = 5.0) -> Snapshot:
         """The newest snapshot (after :meth:`record`: the next in order), waiting up to
-        ``timeout`` seconds for one newer than the last returned. Releases the previously returned snapshot first (the server lends each
-        subscriber one sample at a time).
+        ``timeout`` seconds for one newer than the last returned. Releases the previously
+        returned snapshot first (the server lends each subscriber one sample at a time).
 
         Raises :class:`~spheretrack.errors.Evicted` when this lockstep participant was evicted,
         :class:`~spheretrack.errors.ServerLost` when the server's process is gone,
