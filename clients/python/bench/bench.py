@@ -174,7 +174,10 @@ def main() -> int:
     v.add_argument("--n", type=int, default=1_000_000)
     v.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
-    result = roundtrip(args.steps, args.warmup, args.wait, args.server_wait) if args.what == "roundtrip" else view(args.n, args.repeats)
+    if args.what == "roundtrip":
+        result = roundtrip(args.steps, args.warmup, args.wait, args.server_wait)
+    else:
+        result = view(args.n, args.repeats)
     print(json.dumps({args.what: result}, indent=2))
     return 0
 

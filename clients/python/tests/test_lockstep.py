@@ -137,7 +137,9 @@ def test_a_recorder_reads_every_step_in_order_without_lockstep(servers: Servers)
 
 
 def test_a_lockstep_recorder_with_credit_is_never_overwritten(servers: Servers) -> None:
-    server = servers.start("--scenario", "paper-complete-exact", "--pace", "lockstep", "--snapshot-buffer", "8", "--until", "5")
+    server = servers.start(
+        "--scenario", "paper-complete-exact", "--pace", "lockstep", "--snapshot-buffer", "8", "--until", "5"
+    )  # fmt: skip
     with server.connect(client_id=8) as client:
         k = client.record()
         client.join_lockstep(5000, "abort")

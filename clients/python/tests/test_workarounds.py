@@ -14,7 +14,18 @@ import numpy as np
 
 import spheretrack
 
-from conftest import PYTHON_DIR, INSTANCE, Server, Servers, leftovers, node_dirs, prefix_files, run_script, spawn_script, wait_until
+from conftest import (
+    INSTANCE,
+    PYTHON_DIR,
+    Server,
+    Servers,
+    leftovers,
+    node_dirs,
+    prefix_files,
+    run_script,
+    spawn_script,
+    wait_until,
+)
 
 CHILD = str(PYTHON_DIR / "tests" / "child.py")
 
