@@ -272,7 +272,7 @@ impl Prediction {
         ev_m.extend_from_slice(&eigenvalues_m_inf(c_q + sigma, c_p));
         let mu = -ev_m.iter().map(|z| z.0).fold(f64::NEG_INFINITY, f64::max);
         let lhs = 2.0 * initial_energy;
-        let rhs = if sigma > 0.0 { sigma * (1.0 + c_q / sigma).powi(2) } else { f64::INFINITY };
+        let rhs = if sigma > 0.0 { sigma * (1.0 + c_q / sigma) * (1.0 + c_q / sigma) } else { f64::INFINITY };
         let disc = c_p * c_p - 4.0 * c_q;
         Prediction {
             eigenvalues_m: sorted(ev_m),
@@ -307,7 +307,7 @@ pub fn fit_decay_rate(samples: impl IntoIterator<Item = (f64, f64)>, t0: f64, t1
     let (mut n, mut st, mut sy, mut stt, mut sty) = (0usize, 0.0, 0.0, 0.0, 0.0);
     for (t, y) in samples {
         if t >= t0 && t <= t1 && y > 0.0 && y.is_finite() {
-            let ly = y.ln();
+            let ly = crate::det_math::ln(y);
             n += 1;
             st += t;
             sy += ly;

@@ -3,6 +3,7 @@
 //! The generator is SplitMix64, written out here so that a seed means the same data forever,
 //! whatever version of a random-number crate is around.
 
+use crate::det_math;
 use crate::geometry::{dot, Vec3};
 use crate::state::Body;
 
@@ -35,7 +36,7 @@ impl SplitMix64 {
         let z = 2.0 * self.next_f64() - 1.0;
         let phi = std::f64::consts::TAU * self.next_f64();
         let r = (1.0 - z * z).max(0.0).sqrt();
-        Vec3::new(r * phi.cos(), r * phi.sin(), z)
+        Vec3::new(r * det_math::cos(phi), r * det_math::sin(phi), z)
     }
 
     /// A tangent vector at unit `q`: a cube-uniform vector in `[-spread, spread]³` with its normal

@@ -14,6 +14,8 @@
 //! - [`Scenario`] turns a TOML scenario plus `--set` overrides into a world, [`scenario::BUILTIN`]
 //!   holds the paper's Section 6.
 //! - [`Metrics`], [`Prediction`] and [`fit_decay_rate`] measure a run against the theory.
+//! - The bits of a run are the same on any number of threads, any [`VectorUnit`] and any x86-64
+//!   CPU: [`det_math`] holds the transcendental functions.
 //!
 //! ```
 //! use sim_core::{scenario, Metrics, Scenario};
@@ -26,6 +28,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod det_math;
 pub mod diagnostics;
 pub mod geometry;
 pub mod init;

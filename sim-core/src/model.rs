@@ -1,6 +1,7 @@
 //! Parameters, force terms and control laws of the model on S² (MODEL.md §1–§2) and of the flat
 //! R³ comparison model (§3), as one right-hand side `f(t, y)`.
 
+use crate::det_math;
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
 use crate::parallel::{n_chunks, Exec};
 use crate::simd::{multiversion, VectorUnit};
@@ -177,7 +178,7 @@ impl TargetLaw {
     #[inline]
     pub fn input(&self, t: f64, held: &Vec3) -> Vec3 {
         match *self {
-            TargetLaw::Periodic { a } => Vec3::new(a * t.cos(), a * t.sin(), a),
+            TargetLaw::Periodic { a } => Vec3::new(a * det_math::cos(t), a * det_math::sin(t), a),
             TargetLaw::Constant(u) => u,
             TargetLaw::External => *held,
         }
@@ -664,7 +665,7 @@ impl Model {
     fn kernel_weight(&self, kernel: Kernel, diff: &Vec3) -> f64 {
         match kernel {
             Kernel::Constant => self.spec.sigma,
-            Kernel::CuckerSmale { beta } => self.spec.sigma / (1.0 + dot(diff, diff)).powf(beta),
+            Kernel::CuckerSmale { beta } => self.spec.sigma / det_math::pow(1.0 + dot(diff, diff), beta),
         }
     }
 

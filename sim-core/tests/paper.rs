@@ -1,5 +1,6 @@
 //! What the paper proves and MODEL.md specifies, checked on the built-in scenarios.
 
+use sim_core::det_math::{cos, sin};
 use sim_core::geometry::{cross, dot};
 use sim_core::records;
 use sim_core::scenario::{self, ExternalInit};
@@ -91,7 +92,7 @@ fn flat_practical_distance_tends_to_the_closed_form() {
     let sc = scenario("flat-practical", &[]);
     let s = samples(&sc);
     let (a, c_q, c_p) = (0.5f64, 5.0f64, 0.1f64);
-    let limit = (a * a / ((c_q - 1.0).powi(2) + c_p * c_p) + a * a / (c_q * c_q)).sqrt();
+    let limit = (a * a / ((c_q - 1.0) * (c_q - 1.0) + c_p * c_p) + a * a / (c_q * c_q)).sqrt();
     let (t, m) = s.last().unwrap();
     assert_eq!(*t, 300.0);
     assert!((m.d - limit).abs() < 1e-4, "d(300) = {} vs closed form {limit}", m.d);
@@ -119,7 +120,7 @@ fn rk4_is_fourth_order_on_a_great_circle() {
         world.step_n(sc.until_step);
         let w = p0.norm();
         let t = world.time();
-        let exact = q0 * (w * t).cos() + p0 * ((w * t).sin() / w);
+        let exact = q0 * cos(w * t) + p0 * (sin(w * t) / w);
         (world.state().target.q - exact).norm()
     };
     let errors: Vec<f64> = [0.1, 0.05, 0.025].iter().map(|&dt| error(dt)).collect();
@@ -138,7 +139,7 @@ fn rk4_is_fourth_order_on_the_flat_target() {
         let mut world = sc.world().unwrap();
         world.step_n(sc.until_step);
         let (t, a) = (world.time(), 0.5);
-        let exact = q0 + p0 * t + Vec3::new(1.0 - t.cos(), t - t.sin(), t * t / 2.0) * a;
+        let exact = q0 + p0 * t + Vec3::new(1.0 - cos(t), t - sin(t), t * t / 2.0) * a;
         (world.state().target.q - exact).norm()
     };
     let errors: Vec<f64> = [0.2, 0.1, 0.05].iter().map(|&dt| error(dt)).collect();
@@ -209,8 +210,8 @@ fn golden_hash_after_1000_steps() {
     let mut world = scenario("paper-complete-exact", &[]).world().unwrap();
     world.step_n(1000);
     // (0xd0fe_d5fc_9d23_c09f with the first release's four-lane hash: the same states, hashed
-    // since by 64 lanes.)
-    assert_eq!(world.state_hash(), 0x1415_9a0f_6828_c740, "state hash {:#018x}", world.state_hash());
+    // since by 64 lanes; 0x1415_9a0f_6828_c740 with sin/cos from the system libm.)
+    assert_eq!(world.state_hash(), 0x5f79_fe1b_e17f_1ae2, "state hash {:#018x}", world.state_hash());
 }
 
 #[test]

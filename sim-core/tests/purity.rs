@@ -41,3 +41,51 @@ fn sim_core_source_uses_no_banned_operations() {
         assert!(!manifest.contains(dep), "sim-core must not depend on {dep}");
     }
 }
+
+/// Every transcendental function of the simulation comes from `det_math` (the pure-Rust libm):
+/// the system's libm chooses FMA variants by CPU at run time, so its `sin`, `cos` and `pow` gave
+/// different bits on different x86-64 CPUs. Only `+ − × ÷` and `sqrt`, correctly rounded IEEE
+/// operations, are used directly.
+#[test]
+fn transcendental_functions_come_from_det_math_only() {
+    const ALLOWED: &str = "det_math.rs";
+    let functions = [
+        "sin", "cos", "tan", "sin_cos", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh", "acosh",
+        "atanh", "exp", "exp2", "exp_m1", "ln", "ln_1p", "log", "log2", "log10", "powf", "powi", "cbrt", "hypot",
+    ];
+    let mut needles: Vec<String> = functions.iter().flat_map(|f| [format!(".{f}("), format!("::{f}(")]).collect();
+    needles.push("mul_add".into());
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let (mut found, mut files, mut routed) = (Vec::new(), 0, false);
+    for entry in std::fs::read_dir(&src).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        let text = std::fs::read_to_string(&path).unwrap();
+        files += 1;
+        for (line_no, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            if name == ALLOWED {
+                routed |= code.contains("libm::pow(");
+                // det_math itself calls libm only, never the standard library's functions.
+                for f in &functions {
+                    if code.contains(&format!(".{f}(")) {
+                        found.push(format!("{}:{}: `.{f}(` in det_math (call libm)", path.display(), line_no + 1));
+                    }
+                }
+                continue;
+            }
+            if code.contains("libm::") {
+                found.push(format!("{}:{}: `libm::` outside det_math", path.display(), line_no + 1));
+            }
+            for needle in &needles {
+                // `det_math::sin(` is the allowed way.
+                if code.replace(&format!("det_math{needle}"), "").contains(needle.as_str()) {
+                    found.push(format!("{}:{}: `{needle}` (use det_math)", path.display(), line_no + 1));
+                }
+            }
+        }
+    }
+    assert!(files >= 5, "scanned only {files} files");
+    assert!(routed, "det_math must route pow to libm");
+    assert!(found.is_empty(), "transcendental functions outside det_math:\n{}", found.join("\n"));
+}
