@@ -109,6 +109,19 @@ pub fn energy(spec: &ModelSpec, state: &State) -> f64 {
     kinetic / (2.0 * n) + spec.sigma * spread / (4.0 * n * n) + spec.c_q * bonding / (2.0 * n)
 }
 
+/// The version of [`state_hash`]'s algorithm, written into journals and save files so that a
+/// file hashed otherwise is refused by name. 1: the first release's four FNV lanes; 2: the
+/// [`HASH_LANES`] lanes per chunk combined as a polynomial (this one).
+pub const HASH_VERSION: u32 = 2;
+
+/// The version of the state's bits: bumped by every change that gives the same scenario and
+/// inputs different bits at some step (an operation reordered, a function computed otherwise),
+/// so that a journal or save file of other bits is refused by name instead of "differing at
+/// step k". 1: `sin`, `cos` and `pow` from the system's libm (whose bits depended on the CPU);
+/// 2: from the pure-Rust libm ([`crate::det_math`]). The golden manifest
+/// (`sim-core/tests/golden.toml`) pins the bits of this version.
+pub const BITS_VERSION: u32 = 2;
+
 /// A 64-bit fingerprint of the motion's exact bits (target, then agents' q and p), the same for
 /// any number of threads and any vector unit.
 ///

@@ -15,7 +15,7 @@
 //!   holds the paper's Section 6.
 //! - [`Metrics`], [`Prediction`] and [`fit_decay_rate`] measure a run against the theory.
 //! - The bits of a run are the same on any number of threads, any [`VectorUnit`] and any x86-64
-//!   CPU: [`det_math`] holds the transcendental functions.
+//!   CPU: [`det_math`] holds the transcendental functions, [`golden`] the manifest that pins them.
 //!
 //! ```
 //! use sim_core::{scenario, Metrics, Scenario};
@@ -31,6 +31,7 @@
 pub mod det_math;
 pub mod diagnostics;
 pub mod geometry;
+pub mod golden;
 pub mod init;
 pub mod integrator;
 pub mod model;

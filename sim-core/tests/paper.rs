@@ -205,14 +205,8 @@ fn predicted_eigenvalues_match_a_numerical_decomposition() {
     }
 }
 
-#[test]
-fn golden_hash_after_1000_steps() {
-    let mut world = scenario("paper-complete-exact", &[]).world().unwrap();
-    world.step_n(1000);
-    // (0xd0fe_d5fc_9d23_c09f with the first release's four-lane hash: the same states, hashed
-    // since by 64 lanes; 0x1415_9a0f_6828_c740 with sin/cos from the system libm.)
-    assert_eq!(world.state_hash(), 0x5f79_fe1b_e17f_1ae2, "state hash {:#018x}", world.state_hash());
-}
+// The golden hashes (paper-complete-exact at step 1000 was 0x1415_9a0f_6828_c740 with bits v1, the
+// system libm's sin/cos) live in `golden.toml`, checked by `tests/golden.rs`.
 
 #[test]
 fn constant_kernel_and_cucker_smale_with_beta_zero_give_identical_bits() {
