@@ -1,8 +1,9 @@
 //! The journal: everything needed to re-run a served session bit for bit, as text.
 //!
 //! ```text
-//! spheretrack-journal 1
+//! spheretrack-journal 2
 //! build 0.1.0 protocol 1c2f...
+//! state hash-v2 bits-v2               (sim_core::diagnostics::{HASH_VERSION, BITS_VERSION})
 //! hash-every 1
 //! scenario-begin
 //! <the scenario's canonical TOML, overrides applied>
@@ -17,14 +18,51 @@
 //! ```
 //!
 //! Lines are in the order the server did things; every state-changing line names the step at
-//! which it happened.
+//! which it happened. The `state` line names the hash algorithm and the version of the state's
+//! bits that the recorded hashes belong to: a journal of other bits (or of format 1, written
+//! before the line existed, with bits v1) is refused by name ([`Journal::check_bits`]) rather
+//! than replayed into "differs at step 0".
 
 use anyhow::{bail, Context, Result};
+use sim_core::diagnostics::{BITS_VERSION, HASH_VERSION};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// The first line of every journal.
-pub const MAGIC: &str = "spheretrack-journal 1";
+/// The first line of every journal this build writes.
+pub const MAGIC: &str = "spheretrack-journal 2";
+
+/// The first line of journals written before the `state` line (their bits are v1).
+const MAGIC_V1: &str = "spheretrack-journal 1";
+
+/// What the recorded hashes are hashes of: the `state` line of the header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StateFormat {
+    /// `sim_core::diagnostics::HASH_VERSION` of the writing build.
+    pub hash: u32,
+    /// `sim_core::diagnostics::BITS_VERSION` of the writing build.
+    pub bits: u32,
+}
+
+impl StateFormat {
+    /// This build's.
+    pub const CURRENT: StateFormat = StateFormat { hash: HASH_VERSION, bits: BITS_VERSION };
+
+    fn line(self) -> String {
+        format!("state hash-v{} bits-v{}", self.hash, self.bits)
+    }
+
+    fn parse(fields: &[&str], line: usize) -> Result<Self> {
+        let version = |field: &str, prefix: &str| {
+            field.strip_prefix(prefix).and_then(|v| v.parse().ok()).with_context(|| {
+                format!("journal line {line}: `{field}` is not `{prefix}<n>` (expected `state hash-v<n> bits-v<n>`)")
+            })
+        };
+        match fields {
+            [hash, bits] => Ok(StateFormat { hash: version(hash, "hash-v")?, bits: version(bits, "bits-v")? }),
+            _ => bail!("journal line {line}: expected `state hash-v<n> bits-v<n>`"),
+        }
+    }
+}
 
 /// A journal being written.
 pub struct JournalWriter {
@@ -40,6 +78,7 @@ impl JournalWriter {
         let mut w = JournalWriter { out: std::io::BufWriter::new(file), path: path.to_path_buf() };
         w.line(format_args!("{MAGIC}"))?;
         w.line(format_args!("build {} protocol {:016x}", env!("CARGO_PKG_VERSION"), sim_protocol::protocol_hash()))?;
+        w.line(format_args!("{}", StateFormat::CURRENT.line()))?;
         w.line(format_args!("hash-every {hash_every}"))?;
         w.line(format_args!("scenario-begin"))?;
         for l in scenario_toml.lines() {
@@ -88,6 +127,8 @@ pub struct Journal {
     pub scenario: String,
     /// The build that wrote it.
     pub build: String,
+    /// What its hashes are hashes of; `None` for a journal of format 1 (state bits v1).
+    pub state: Option<StateFormat>,
     /// The events, in order.
     pub entries: Vec<Entry>,
 }
@@ -109,10 +150,12 @@ impl Journal {
     /// Parses a journal's text.
     pub fn parse(text: &str) -> Result<Self> {
         let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
-        match lines.next() {
-            Some((_, MAGIC)) => {}
+        let versioned = match lines.next() {
+            Some((_, MAGIC)) => true,
+            Some((_, MAGIC_V1)) => false,
             _ => bail!("not a spheretrack journal (the first line must be `{MAGIC}`)"),
-        }
+        };
+        let mut state = None;
         let mut scenario = String::new();
         let mut build = String::new();
         let mut entries = Vec::new();
@@ -138,6 +181,7 @@ impl Journal {
             match f.first().copied() {
                 None => {}
                 Some("build") => build = f[1..].join(" "),
+                Some("state") => state = Some(StateFormat::parse(&f[1..], no)?),
                 Some("hash-every") | Some("note") => {}
                 Some("scenario-begin") => in_scenario = true,
                 Some("init") => {
@@ -183,6 +227,74 @@ impl Journal {
         if scenario.is_empty() {
             bail!("journal: no scenario");
         }
-        Ok(Journal { scenario, build, entries })
+        if versioned && state.is_none() {
+            bail!("journal: no `state hash-v<n> bits-v<n>` line in the header");
+        }
+        Ok(Journal { scenario, build, state, entries })
+    }
+
+    /// Refuses a journal whose hashes were computed over other state bits or by another hash:
+    /// a replay could only differ (at step 0 already), so say why instead.
+    pub fn check_bits(&self) -> Result<()> {
+        let this = StateFormat::CURRENT;
+        let written = match self.state {
+            Some(f) if f == this => return Ok(()),
+            Some(f) => format!("hash v{} over state bits v{}", f.hash, f.bits),
+            None => "over state bits v1 (journal format 1, written before the `state` line: sin, cos and pow \
+                     from the system libm)"
+                .to_string(),
+        };
+        bail!(
+            "the journal's hashes are {written}, this build computes hash v{} over state bits v{}: they cannot \
+             match. Replay it with the build that wrote it (`build {}`), or record the session again with this one",
+            this.hash,
+            this.bits,
+            self.build
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn journal(header: &str) -> String {
+        format!("{header}\nhash-every 1\nscenario-begin\nname = \"x\"\nscenario-end\ninit 0\nhash 0 00000000000000ff\n")
+    }
+
+    #[test]
+    fn this_builds_header_parses_and_passes_the_check() {
+        let text = journal(&format!("{MAGIC}\nbuild 0.1.0 protocol 00\n{}", StateFormat::CURRENT.line()));
+        let j = Journal::parse(&text).unwrap();
+        assert_eq!(j.state, Some(StateFormat::CURRENT));
+        assert_eq!(j.entries, vec![Entry::Init { step: 0 }, Entry::Hash { step: 0, hash: 0xff }]);
+        j.check_bits().unwrap();
+    }
+
+    #[test]
+    fn a_journal_of_older_bits_is_refused_by_name() {
+        // Format 1: what every build before the `state` line wrote.
+        let old = Journal::parse(&journal("spheretrack-journal 1\nbuild 0.1.0 protocol 1c2f")).unwrap();
+        assert_eq!(old.state, None);
+        let err = old.check_bits().unwrap_err().to_string();
+        assert!(err.contains("state bits v1"), "{err}");
+        assert!(err.contains(&format!("this build computes hash v{HASH_VERSION} over state bits v{BITS_VERSION}")));
+        assert!(err.contains("build 0.1.0 protocol 1c2f") && err.contains("record the session again"), "{err}");
+
+        let other = StateFormat { hash: HASH_VERSION, bits: BITS_VERSION - 1 };
+        let text = journal(&format!("{MAGIC}\nbuild 0.0.9 protocol 00\n{}", other.line()));
+        let err = Journal::parse(&text).unwrap().check_bits().unwrap_err().to_string();
+        assert!(err.contains(&format!("hash v{HASH_VERSION} over state bits v{}", BITS_VERSION - 1)), "{err}");
+    }
+
+    #[test]
+    fn a_versioned_journal_must_say_its_bits() {
+        let err = Journal::parse(&journal(&format!("{MAGIC}\nbuild 0.1.0 protocol 00"))).unwrap_err().to_string();
+        assert!(err.contains("no `state hash-v<n> bits-v<n>` line"), "{err}");
+        let bad = journal(&format!("{MAGIC}\nbuild 0.1.0 protocol 00\nstate hash-2 bits-v2"));
+        let err = Journal::parse(&bad).unwrap_err().to_string();
+        assert!(err.contains("line 3: `hash-2` is not `hash-v<n>`"), "{err}");
+        let err = Journal::parse("spheretrack-journal 3\n").unwrap_err().to_string();
+        assert!(err.contains("not a spheretrack journal"), "{err}");
     }
 }

@@ -37,8 +37,9 @@ fn advance(world: &mut World, step: u64) -> Result<()> {
     Ok(())
 }
 
-/// Re-runs `journal` and compares its hashes.
+/// Re-runs `journal` and compares its hashes; refuses a journal of other state bits.
 pub fn replay_journal(journal: &Journal) -> Result<Verdict> {
+    journal.check_bits()?;
     let mut entries = journal.entries.iter();
     let init = match entries.next() {
         Some(Entry::Init { .. }) => None,
@@ -99,11 +100,14 @@ pub fn run(args: &ReplayArgs) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&args.journal)
         .with_context(|| format!("--journal: cannot read {}", args.journal.display()))?;
     let journal = Journal::parse(&text).with_context(|| format!("--journal {}", args.journal.display()))?;
+    journal.check_bits().with_context(|| format!("--journal {}", args.journal.display()))?;
     let this_build = format!("{} protocol {:016x}", env!("CARGO_PKG_VERSION"), sim_protocol::protocol_hash());
     if journal.build != this_build {
         eprintln!(
-            "warning: the journal was written by build `{}`, this is `{this_build}`; bit-identity is promised for the same build only",
-            journal.build
+            "warning: the journal was written by build `{}`, this is `{this_build}`; both compute state bits v{}, so \
+             the hashes should match",
+            journal.build,
+            sim_core::diagnostics::BITS_VERSION
         );
     }
     match replay_journal(&journal)? {
