@@ -4,5 +4,7 @@
 mod headless;
 // `sim-server serve` with real iceoryx2 ports: snapshots, commands, control, journal, faults.
 mod serve;
+// The golden manifest's bits from the binary under glibc's CPU-feature masks and every vector unit.
+mod cross_cpu;
 // Server and client processes together: the paper's claims, determinism, faults, figures.
 mod processes;
