@@ -166,14 +166,15 @@ impl Rk4 {
             return self.step_streaming(model, input, t, dt, y, exec);
         }
         let half = 0.5 * dt;
-        let t_half = t + half;
+        // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
+        let u_half = input.at(t + half);
         let [a, b] = &mut self.stage;
         let (acc_q, acc_p, scratch) = (&mut self.acc_q, &mut self.acc_p, &mut self.scratch);
         let k1 = pass(model, &input.at(t), y, y, a, acc_q, acc_p, scratch, exec, half, true);
         small_stage(a, y, half, &k1);
-        let k2 = pass(model, &input.at(t_half), a, y, b, acc_q, acc_p, scratch, exec, half, false);
+        let k2 = pass(model, &u_half, a, y, b, acc_q, acc_p, scratch, exec, half, false);
         small_stage(b, y, half, &k2);
-        let k3 = pass(model, &input.at(t_half), b, y, a, acc_q, acc_p, scratch, exec, dt, false);
+        let k3 = pass(model, &u_half, b, y, a, acc_q, acc_p, scratch, exec, dt, false);
         small_stage(a, y, dt, &k3);
         let h6 = dt / 6.0;
         let hashes = &mut self.hashes;
@@ -185,15 +186,16 @@ impl Rk4 {
     /// [`Schedule::Streaming`]: the stages' non-agent variables first (they do not depend on
     /// the agents), then the agents in [`crate::streaming::step`].
     fn step_streaming(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
-        let (half, t_half) = (0.5 * dt, t + 0.5 * dt);
+        let half = 0.5 * dt;
+        let u_half = input.at(t + half);
         let [a, b] = &mut self.stage;
         let s1 = model.stage_frame(&input.at(t), y);
         let k1 = model.small_derivative(y, &s1, &[]);
         small_stage(a, y, half, &k1);
-        let s2 = model.stage_frame(&input.at(t_half), a);
+        let s2 = model.stage_frame(&u_half, a);
         let k2 = model.small_derivative(a, &s2, &[]);
         small_stage(b, y, half, &k2);
-        let s3 = model.stage_frame(&input.at(t_half), b);
+        let s3 = model.stage_frame(&u_half, b);
         let k3 = model.small_derivative(b, &s3, &[]);
         small_stage(a, y, dt, &k3);
         let s4 = model.stage_frame(&input.at(t + dt), a);
