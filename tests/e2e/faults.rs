@@ -194,7 +194,8 @@ fn a_driver_that_outlives_its_server_is_told_the_new_one_does_not_know_it() {
     let wait_steps = || {
         let mut conn = Connection::connect("g", Some(&prefix), 0, Duration::from_secs(20)).expect("connect");
         let begun = Instant::now();
-        while conn.status().map_or(0, |s| s.step) < 20 {
+        // The driver registered and drove a while (else it would meet only the new server).
+        while conn.status().map_or(true, |s| s.clients == 0 || s.step < 20) {
             assert!(begun.elapsed() < WATCHDOG, "watchdog: no steps");
             std::thread::sleep(Duration::from_millis(10));
         }

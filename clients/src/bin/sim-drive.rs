@@ -53,7 +53,8 @@ enum Law {
 impl Law {
     fn at(&self, t: f64) -> [f64; 3] {
         match self {
-            Law::Periodic(a) => [a * t.cos(), a * t.sin(), *a],
+            // The pure-Rust libm, as the server's own law: the same inputs on every CPU.
+            Law::Periodic(a) => [a * sim_core::det_math::cos(t), a * sim_core::det_math::sin(t), *a],
             Law::Constant(u) => *u,
             Law::Schedule(rows) => {
                 let i = rows.partition_point(|(t0, _)| *t0 <= t);
