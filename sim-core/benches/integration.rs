@@ -4,7 +4,8 @@
 //!
 //!     cargo bench -p sim-core --bench integration
 //!
-//! Throughput is in agent-steps (mean field, hash) or pair evaluations (kernel) per second.
+//! Throughput is in agent-steps (mean field, hash) or pair evaluations (kernel: β = 0.5, a square
+//! root per pair; kernel_beta: β = 0.3, an exp and a log) per second.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use sim_core::{scenario, Scenario, Schedule, World};
@@ -69,6 +70,20 @@ fn kernel(c: &mut Criterion) {
     g.finish();
 }
 
+/// The kernel with a β whose power is not a square root (`exp(β ln x)` per pair).
+fn kernel_beta(c: &mut Criterion) {
+    let mut g = c.benchmark_group("kernel_step_beta");
+    g.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(4)).sample_size(10);
+    for n in [100usize, 1_000] {
+        g.throughput(Throughput::Elements((4 * n * (n - 1)) as u64));
+        for threads in [1, 2] {
+            let mut w = world(n, threads, &["kernel=cucker-smale", "beta=0.3"]);
+            g.bench_with_input(BenchmarkId::new(format!("{threads}t"), n), &n, |b, _| b.iter(|| w.step()));
+        }
+    }
+    g.finish();
+}
+
 fn hash(c: &mut Criterion) {
     let mut g = c.benchmark_group("state_hash");
     g.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(2)).sample_size(20);
@@ -91,5 +106,5 @@ fn hash(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, mean_field, schedules, kernel, hash);
+criterion_group!(benches, mean_field, schedules, kernel, kernel_beta, hash);
 criterion_main!(benches);

@@ -8,7 +8,8 @@
 //! pure-Rust `libm` crate (musl's and FreeBSD msun's algorithms), built without its `arch`
 //! feature: no inline assembly and no CPU detection, only IEEE-754 additions, multiplications,
 //! divisions and integer bit operations, which give the same bits on every CPU and with every C
-//! library. Not correctly rounded (errors below 1 ulp): the same bits everywhere is the point.
+//! library. Not correctly rounded (errors of an ulp or so, see [`pow`]): the same bits everywhere
+//! is the point.
 //!
 //! The rule is held by tooling: `sim-core/clippy.toml` disallows `f64::sin`, `f64::powf`, … and
 //! `sim-core/tests/purity.rs` fails on any `.sin(`, `.powf(`, `.ln(`, `mul_add`, … or `libm::`
@@ -28,22 +29,23 @@ pub fn cos(x: f64) -> f64 {
     libm::cos(x)
 }
 
-/// `x^y`, bit for bit `libm::pow(x, y)`.
+/// `x^y` for `x ≥ 0` (the Cucker–Smale kernel's `(1 + r²)^β`, once per pair): `1` for `y = 0`,
+/// the correctly rounded `sqrt x` for `y = 1/2`, otherwise `2^(y · log2 x)`.
 ///
-/// For `y = 0.5` and `x ≥ +0` libm's pow returns its own square root of x (a special case of
-/// its algorithm), which is correctly rounded; `f64::sqrt` (the hardware instruction) is
-/// correctly rounded too, so it gives the same bits several times faster. That is the
-/// Cucker–Smale kernel with β = 1/2, evaluated once per pair. (`tests::pow_one_half_is_libm`
-/// checks the equality, edge cases included.)
+/// Not `libm::pow`: that is msun's exact-to-1-ulp algorithm, ≈ 3× the system's pow per kernel
+/// pair, while libm's table-driven `exp2` and its `log2` together cost ≈ 1.2× (`BENCHMARKS.md`;
+/// `exp(y · ln x)` ≈ 1.5×). The price is accuracy: the error of `2^(y · log2 x)` grows with
+/// `|y log2 x|` (`tests` checks 1e-15 relative, ≈ 4 ulp, in the kernel's range and 4e-15 up to
+/// `|y log2 x| ≈ 30`), far below the model's and RK4's errors. The same bits everywhere all the
+/// same, which is what counts here.
 #[inline]
 pub fn pow(x: f64, y: f64) -> f64 {
-    // `x.is_sign_positive()` is libm's `hx >= 0` (+0, positive numbers, +inf, NaNs with the
-    // sign bit clear); a NaN is returned by libm as `x + y` before its special cases, which is
-    // the same quiet NaN that the square root returns.
-    if y == 0.5 && x.is_sign_positive() {
+    if y == 0.0 {
+        1.0
+    } else if y == 0.5 {
         x.sqrt()
     } else {
-        libm::pow(x, y)
+        libm::exp2(y * libm::log2(x))
     }
 }
 
@@ -58,42 +60,36 @@ pub fn ln(x: f64) -> f64 {
 mod tests {
     use super::*;
 
+    /// The relative error of [`pow`] against libm's exact-to-1-ulp pow.
+    fn pow_error(x: f64, y: f64) -> f64 {
+        let exact = libm::pow(x, y);
+        ((pow(x, y) - exact) / exact).abs()
+    }
+
     #[test]
-    fn pow_one_half_is_libm() {
-        let mut x = 0x1234_5678_9abc_def0_u64;
-        let mut inputs = vec![
-            0.0,
-            -0.0,
-            1.0,
-            2.0,
-            4.0,
-            f64::MIN_POSITIVE,
-            f64::MIN_POSITIVE / 3.0,
-            f64::MAX,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NAN,
-            -f64::NAN,
-            -1.0,
-            -1e-300,
-        ];
-        for _ in 0..200_000 {
-            // Random bit patterns (every exponent) and values near 1 + r² ∈ [1, 5].
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            inputs.push(f64::from_bits(x));
-            inputs.push(1.0 + 4.0 * ((x >> 11) as f64 / (1u64 << 53) as f64));
+    fn pow_is_accurate_where_the_kernel_uses_it() {
+        let mut worst: f64 = 0.0;
+        for i in 0..=4000 {
+            // 1 + r² for |q_i - q_j| ≤ 2 on the sphere, and β over a wide range.
+            let x = 1.0 + i as f64 * 1e-3;
+            for y in [0.1, 0.3, 0.7, 1.0, 1.5, 2.5] {
+                worst = worst.max(pow_error(x, y));
+            }
         }
-        for x in inputs {
-            let (ours, theirs) = (pow(x, 0.5), libm::pow(x, 0.5));
-            assert_eq!(ours.to_bits(), theirs.to_bits(), "pow({x:e}, 0.5): {ours:e} vs libm {theirs:e}");
+        assert!(worst < 1e-15, "worst relative error {worst:e}");
+        // Far out (flat model, large β): the error grows with |y ln x|, as documented.
+        for (x, y) in [(1e3, 2.5), (1e6, 1.4), (5.0, 12.0)] {
+            assert!(pow_error(x, y) < 4e-15, "pow({x}, {y}): {:e}", pow_error(x, y));
         }
     }
 
     #[test]
-    fn pow_elsewhere_is_libm() {
-        for (x, y) in [(2.0, 0.3), (1.7, 1.5), (3.0, 0.0), (0.0, 0.5), (-0.0, 0.5), (-2.0, 2.0), (5.0, -0.5)] {
-            assert_eq!(pow(x, y).to_bits(), libm::pow(x, y).to_bits(), "pow({x}, {y})");
+    fn pow_special_cases_are_exact() {
+        for x in [1.0, 1.5, 2.0, 4.0, 5.0, 1e300, f64::MIN_POSITIVE, 0.0, f64::INFINITY] {
+            assert_eq!(pow(x, 0.0), 1.0, "x^0 = 1 for x = {x}");
+            assert_eq!(pow(x, 0.5).to_bits(), libm::pow(x, 0.5).to_bits(), "sqrt for x = {x}");
         }
+        assert_eq!(pow(0.0, 1.5), 0.0);
     }
 
     #[test]

@@ -661,6 +661,8 @@ impl Model {
         (weighted * qq - qi * projection) * self.inv_n
     }
 
+    /// `σ(r²)`; Cucker–Smale's `(1 + r²)^β` through [`det_math::pow`] (libm's `log2` and `exp2`
+    /// per pair, a square root for β = 1/2).
     #[inline(always)]
     fn kernel_weight(&self, kernel: Kernel, diff: &Vec3) -> f64 {
         match kernel {
