@@ -650,40 +650,62 @@ impl Model {
         let qq = dot(&qi, &qi);
         let mut weighted = Vec3::zeros();
         let mut projection = 0.0;
-        for (j, qj) in q.iter().enumerate() {
-            if j == i {
-                continue;
+        self.for_pair_blocks(kernel, i, q, |j, qj, w| {
+            if j != i {
+                weighted += qj * w;
+                projection += w * dot(&qi, &qj);
             }
-            let w = self.kernel_weight(kernel, &(qi - qj));
-            weighted += qj * w;
-            projection += w * dot(&qi, &qj);
-        }
+        });
         (weighted * qq - qi * projection) * self.inv_n
-    }
-
-    /// `σ(r²)`; Cucker–Smale's `(1 + r²)^β` through [`det_math::pow`] (libm's `log2` and `exp2`
-    /// per pair, a square root for β = 1/2).
-    #[inline(always)]
-    fn kernel_weight(&self, kernel: Kernel, diff: &Vec3) -> f64 {
-        match kernel {
-            Kernel::Constant => self.spec.sigma,
-            Kernel::CuckerSmale { beta } => self.spec.sigma / det_math::pow(1.0 + dot(diff, diff), beta),
-        }
     }
 
     /// `(1/N) Σ_j σ_ij (q_j - q_i)`.
     fn pairwise_flat(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
         let qi = q.get(i);
         let mut acc = Vec3::zeros();
-        for (j, qj) in q.iter().enumerate() {
+        self.for_pair_blocks(kernel, i, q, |j, qj, w| {
             if j != i {
-                let diff = qj - qi;
-                acc += diff * self.kernel_weight(kernel, &diff);
+                acc += (qj - qi) * w;
             }
-        }
+        });
         acc * self.inv_n
     }
+
+    /// Calls `visit(j, q_j, σ_ij)` for every agent j in index order (j = i included: callers
+    /// skip it). The weights are computed [`PAIR_BLOCK`] agents at a time, the distances in one
+    /// loop and the kernel in a second, so that the distances vectorise and the power's libm
+    /// calls run with nothing else live; the sums are the callers', in the order they always
+    /// were, so the blocks change no bit.
+    #[inline(always)]
+    fn for_pair_blocks(&self, kernel: Kernel, i: usize, q: &Vectors, mut visit: impl FnMut(usize, Vec3, f64)) {
+        let qi = q.get(i);
+        let (all, sigma) = (q.slices(), self.spec.sigma);
+        let mut w = [0.0; PAIR_BLOCK];
+        for start in (0..q.len()).step_by(PAIR_BLOCK) {
+            let b = all.range(start..(start + PAIR_BLOCK).min(q.len()));
+            let w = &mut w[..b.len()];
+            match kernel {
+                Kernel::Constant => w.fill(sigma),
+                Kernel::CuckerSmale { beta } => {
+                    // |q_i - q_j|² = |q_j - q_i|² bit for bit (negation is exact).
+                    for (k, x) in w.iter_mut().enumerate() {
+                        let d = qi - b.get(k);
+                        *x = 1.0 + dot(&d, &d);
+                    }
+                    for x in w.iter_mut() {
+                        *x = sigma / det_math::pow(*x, beta);
+                    }
+                }
+            }
+            for (k, &wk) in w.iter().enumerate() {
+                visit(start + k, b.get(k), wk);
+            }
+        }
+    }
 }
+
+/// Agents per block of kernel weights ([`Model::for_pair_blocks`]): on the stack, in L1.
+const PAIR_BLOCK: usize = 64;
 
 /// The mean-field cooperation `σ(|q|² q̄ - <q, q̄> q)` (`f.mean` holds `σ q̄`).
 #[inline(always)]
