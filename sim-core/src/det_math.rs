@@ -33,7 +33,7 @@ pub fn cos(x: f64) -> f64 {
 /// the correctly rounded `sqrt x` for `y = 1/2`, otherwise `2^(y · log2 x)`.
 ///
 /// Not `libm::pow`: that is msun's exact-to-1-ulp algorithm, ≈ 3× the system's pow per kernel
-/// pair, while libm's table-driven `exp2` and its `log2` together cost ≈ 1.2× (`BENCHMARKS.md`;
+/// pair, while libm's table-driven `exp2` and its `log2` cost ≈ 1.2× (`BENCHMARKS.md`, § 6;
 /// `exp(y · ln x)` ≈ 1.5×). The price is accuracy: the error of `2^(y · log2 x)` grows with
 /// `|y log2 x|` (`tests` checks 1e-15 relative, ≈ 4 ulp, in the kernel's range and 4e-15 up to
 /// `|y log2 x| ≈ 30`), far below the model's and RK4's errors. The same bits everywhere all the
