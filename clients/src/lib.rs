@@ -707,7 +707,7 @@ pub struct ConnectArgs {
     #[arg(long, default_value = "5", value_name = "SECONDS")]
     pub timeout: f64,
     /// How to wait for snapshots: block (no CPU while waiting), spin (a core busy, a snapshot
-    /// seen within a µs) or hybrid[:US] (spin that long, then block).
+    /// seen within a µs) or `hybrid[:US]` (spin that long, then block).
     #[arg(long, default_value = "block", value_parser = WaitStrategy::parse)]
     pub wait: WaitStrategy,
 }

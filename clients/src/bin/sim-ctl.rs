@@ -45,7 +45,7 @@ enum Request {
     Save { path: String },
     /// Restore the state from a file.
     Restore { path: String },
-    /// Set the pace: fast, realtime[:F] or lockstep.
+    /// Set the pace: `fast`, `realtime[:F]` or `lockstep`.
     Pace { pace: String },
     /// Shut the server down.
     Shutdown,

@@ -83,7 +83,7 @@ pub struct ServeArgs {
     min_participants: usize,
     /// How the loop waits for commands and requests: block (no CPU while idle), spin (a core
     /// busy, commands seen within a µs: for microsecond lockstep on a machine with a core to
-    /// spare) or hybrid[:US] (spin that long, then block).
+    /// spare) or `hybrid[:US]` (spin that long, then block).
     #[arg(long, default_value = "block", value_parser = sim_protocol::WaitStrategy::parse)]
     wait: sim_protocol::WaitStrategy,
     /// The most snapshot subscribers (monitors, controllers, recorders) at once; each costs
