@@ -632,19 +632,22 @@ pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
 
 impl Snapshot {
     /// The snapshot as a sim-core [`State`](sim_core::State), moving frame included, so the
-    /// diagnostics of `sim-server run` can be computed from it.
-    pub fn to_state(&self) -> sim_core::State {
+    /// diagnostics of `sim-server run` can be computed from it. The data are taken raw (as the
+    /// server integrated them, off the sphere included); a snapshot with no agents or a
+    /// non-finite value is refused.
+    pub fn to_state(&self) -> Result<sim_core::State, sim_core::StateError> {
         let v = |a: [f64; 3]| sim_core::Vec3::new(a[0], a[1], a[2]);
         let h = &self.header;
         let f = h.frame;
-        sim_core::State {
+        let parts = sim_core::StateParts {
             target: sim_core::Body { q: v(h.target_q), p: v(h.target_p) },
             q: self.agents.iter().map(|a| v(a.q)).collect(),
             p: self.agents.iter().map(|a| v(a.p)).collect(),
             frame: [v([f[0], f[1], f[2]]), v([f[3], f[4], f[5]]), v([f[6], f[7], f[8]])],
             dissipated: h.dissipated,
             anchor: v(h.anchor),
-        }
+        };
+        sim_core::State::from_parts(parts, sim_core::InitialMode::Raw)
     }
 
     /// Whether the server reached its `--until`.

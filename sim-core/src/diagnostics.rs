@@ -3,7 +3,7 @@
 
 use crate::geometry::{cross, dot, Vec3};
 use crate::model::{Geometry, ModelSpec};
-use crate::simd::{multiversion, VectorUnit};
+use crate::simd::{multiversion, CheckedUnit};
 use crate::state::State;
 use crate::vectors::Slices;
 use nalgebra::{Matrix3, Matrix6};
@@ -139,16 +139,16 @@ pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
         crate::parallel::CHUNK,
         state.n(),
         (0u64, 1u64),
-        |range| (chunk_hash(exec.unit(), q.range(range.clone()), p.range(range)), HASH_PRIME),
+        |range| (chunk_hash(exec.checked_unit(), q.range(range.clone()), p.range(range)), HASH_PRIME),
         combine_hashes,
     );
-    combine_hashes((target_hash(exec.unit(), state), HASH_PRIME), agents).0
+    combine_hashes((target_hash(exec.checked_unit(), state), HASH_PRIME), agents).0
 }
 
 /// [`state_hash`] from the hashes of the agents' chunks ([`chunk_hash`] of every
 /// [`crate::parallel::CHUNK`] agents, in order), as the integrator computes them while the
 /// agents are in cache.
-pub(crate) fn state_hash_of_chunks(unit: VectorUnit, state: &State, chunks: &[u64]) -> u64 {
+pub(crate) fn state_hash_of_chunks(unit: CheckedUnit, state: &State, chunks: &[u64]) -> u64 {
     let mut agents = (0u64, 1u64);
     for &h in chunks {
         agents = combine_hashes(agents, (h, HASH_PRIME));
@@ -161,14 +161,14 @@ fn combine_hashes((a, pa): (u64, u64), (b, pb): (u64, u64)) -> (u64, u64) {
     (a.wrapping_mul(pb).wrapping_add(b), pa.wrapping_mul(pb))
 }
 
-fn target_hash(unit: VectorUnit, state: &State) -> u64 {
+fn target_hash(unit: CheckedUnit, state: &State) -> u64 {
     let (tq, tp) = (state.target.q, state.target.p);
     let t = [[tq.x], [tq.y], [tq.z], [tp.x], [tp.y], [tp.z]];
     hash_words(unit, [&t[0], &t[1], &t[2], &t[3], &t[4], &t[5]])
 }
 
 /// The hash of one chunk of agents (positions `q`, velocities `p`).
-pub(crate) fn chunk_hash(unit: VectorUnit, q: Slices<'_>, p: Slices<'_>) -> u64 {
+pub(crate) fn chunk_hash(unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>) -> u64 {
     hash_words(unit, [q.x, q.y, q.z, p.x, p.y, p.z])
 }
 

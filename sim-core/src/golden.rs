@@ -80,6 +80,7 @@ pub struct RunOn {
 
 /// A manifest that cannot be used.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum GoldenError {
     /// The TOML does not parse or does not fit the schema.
     #[error("golden manifest: {0}")]

@@ -250,7 +250,7 @@ fn pass(
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    let (chunk, vector_unit) = (model.chunk(), exec.unit());
+    let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
     let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
     exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
         let base = c * chunk;
@@ -289,7 +289,7 @@ fn finish(
     let stage = model.prepare(u, input, scratch, exec);
     let Scratch { unit, kinetic, .. } = scratch;
     let unit: &[Vec3] = unit;
-    let (chunk, vector_unit, hash) = (model.chunk(), exec.unit(), hashes.on);
+    let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
     let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
     let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
     let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {

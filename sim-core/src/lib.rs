@@ -50,6 +50,6 @@ pub use integrator::{Rk4, Schedule};
 pub use model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
 pub use scenario::{Scenario, ScenarioError};
 pub use simd::{VectorUnit, VectorUnitError};
-pub use state::{Body, InitialMode, State, StateError};
+pub use state::{Body, InitialMode, State, StateError, StateParts};
 pub use vectors::Vectors;
 pub use world::{StepConfig, World, WorldError};

@@ -4,7 +4,7 @@
 use crate::det_math;
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
 use crate::parallel::{n_chunks, Exec};
-use crate::simd::{multiversion, VectorUnit};
+use crate::simd::{multiversion, CheckedUnit};
 use crate::state::State;
 use crate::vectors::{Slices, Vectors};
 use std::ops::Range;
@@ -94,6 +94,7 @@ pub struct ModelSpec {
 
 /// A parameter that cannot be used, naming the field to fix.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum ParamsError {
     /// N = 0.
     #[error("n must be at least 1 (the model needs agents)")]
@@ -414,7 +415,7 @@ impl Model {
         let chunk = self.chunk();
         exec.map_chunks(chunk, (&mut dy.q, &mut dy.p), kinetic, |c, (mut dq, mut dp)| {
             let base = c * chunk;
-            self.for_blocks(&stage, y, base..base + dq.len(), unit, exec.unit(), |start, block, len| {
+            self.for_blocks(&stage, y, base..base + dq.len(), unit, exec.checked_unit(), |start, block, len| {
                 for j in 0..len {
                     dq.set(start + j, y.p.get(base + start + j));
                     dp.set(start + j, block.get(j));
@@ -485,7 +486,7 @@ impl Model {
         stage: &Stage,
         q: Slices<'_>,
         p: Slices<'_>,
-        vector_unit: VectorUnit,
+        vector_unit: CheckedUnit,
         out: &mut Block,
     ) {
         debug_assert!(self.is_local_sphere());
@@ -515,7 +516,7 @@ impl Model {
         y: &State,
         range: Range<usize>,
         unit: &[Vec3],
-        vector_unit: VectorUnit,
+        vector_unit: CheckedUnit,
         mut visit: impl FnMut(usize, &Block, usize),
     ) -> f64 {
         let mut block = Block::new();
@@ -721,7 +722,7 @@ fn frame_transpose_mul(s: &[Vec3; 3], x: &Vec3) -> Vec3 {
 
 /// The accelerations of a block of agents in the mean field on the sphere (`q`, `p`: the
 /// block's positions and velocities), for the law `ControlLaw::from_code(LAW)`, with the
-/// radial feedback if `K0`: a loop without branches, compiled for each [`VectorUnit`].
+/// radial feedback if `K0`: a loop without branches, compiled for each [`crate::VectorUnit`].
 #[inline(always)]
 fn local_sphere_block<const LAW: u8, const K0: bool>(
     model: &Model,

@@ -6,7 +6,7 @@
 //! order, so a run gives the same bits on 1 thread or on many. With one chunk the sums are the
 //! plain sequential ones.
 
-use crate::simd::{VectorUnit, VectorUnitError};
+use crate::simd::{CheckedUnit, VectorUnit, VectorUnitError};
 use crate::vectors::{SlicesMut, Vectors};
 use rayon::iter::IndexedParallelIterator;
 use std::ops::Range;
@@ -36,7 +36,7 @@ pub fn chunk_range(c: usize, n: usize, chunk: usize) -> Range<usize> {
 pub struct Exec {
     pool: Option<rayon::ThreadPool>,
     threads: usize,
-    unit: VectorUnit,
+    unit: CheckedUnit,
 }
 
 /// A thread pool that cannot be created.
@@ -52,7 +52,7 @@ pub struct ExecError {
 impl Exec {
     /// Everything on the calling thread.
     pub fn serial() -> Self {
-        Exec { pool: None, threads: 1, unit: VectorUnit::best() }
+        Exec { pool: None, threads: 1, unit: CheckedUnit::best() }
     }
 
     /// `threads` workers (1 means serial).
@@ -65,12 +65,12 @@ impl Exec {
             .thread_name(|i| format!("sim-core-{i}"))
             .build()
             .map_err(|e| ExecError { threads, reason: e.to_string() })?;
-        Ok(Exec { pool: Some(pool), threads, unit: VectorUnit::best() })
+        Ok(Exec { pool: Some(pool), threads, unit: CheckedUnit::best() })
     }
 
     /// The same workers on `unit` instead of the best unit of the CPU (which is the default).
     pub fn with_unit(self, unit: VectorUnit) -> Result<Self, VectorUnitError> {
-        Ok(Exec { unit: unit.check()?, ..self })
+        Ok(Exec { unit: CheckedUnit::new(unit)?, ..self })
     }
 
     /// The number of worker threads.
@@ -81,6 +81,11 @@ impl Exec {
     /// The vector unit the agent loops run on (available on this CPU: [`Exec::with_unit`]
     /// checked it).
     pub fn unit(&self) -> VectorUnit {
+        self.unit.unit()
+    }
+
+    /// The same, as the token the multiversioned loops take.
+    pub(crate) fn checked_unit(&self) -> CheckedUnit {
         self.unit
     }
 

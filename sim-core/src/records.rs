@@ -18,6 +18,7 @@ pub const STATES_HEADER: &str = "step,t,body,qx,qy,qz,px,py,pz";
 
 /// A states CSV that cannot be read.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum StatesCsvError {
     /// The first line is not [`STATES_HEADER`].
     #[error("line 1: expected the header `{STATES_HEADER}`")]

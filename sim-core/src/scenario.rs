@@ -176,6 +176,7 @@ fn half() -> f64 {
 
 /// A scenario that cannot be used; every message names the key or flag to fix.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum ScenarioError {
     /// The TOML does not parse or does not fit the schema (unknown key, wrong type).
     #[error("{0}")]

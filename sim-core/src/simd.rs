@@ -21,8 +21,40 @@ pub enum VectorUnit {
     Avx512,
 }
 
+/// A [`VectorUnit`] found on this CPU: the only thing the multiversioned loops accept.
+///
+/// Its field is private to this module and its only constructors ask the CPU
+/// ([`VectorUnit::is_available`]), so holding one is the proof the `unsafe` call in
+/// `multiversion!` relies on: no caller can hand a loop a unit the CPU lacks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct CheckedUnit(VectorUnit);
+
+impl CheckedUnit {
+    /// `unit` if this CPU has it.
+    pub(crate) fn new(unit: VectorUnit) -> Result<Self, VectorUnitError> {
+        if unit.is_available() {
+            Ok(CheckedUnit(unit))
+        } else {
+            let names: Vec<&str> = VectorUnit::available().map(|u| u.name()).collect();
+            Err(VectorUnitError::Unavailable(unit, names.join(", ")))
+        }
+    }
+
+    /// The widest unit this CPU has.
+    pub(crate) fn best() -> Self {
+        // `VectorUnit::best` returns an available unit (the baseline at worst).
+        CheckedUnit::new(VectorUnit::best()).unwrap_or(CheckedUnit(VectorUnit::Baseline))
+    }
+
+    /// The unit it holds.
+    pub(crate) fn unit(self) -> VectorUnit {
+        self.0
+    }
+}
+
 /// A vector unit that does not exist or that this CPU lacks.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum VectorUnitError {
     /// Not a known name.
     #[error("unknown vector unit `{0}` (use auto, baseline, avx2 or avx512)")]
@@ -63,12 +95,7 @@ impl VectorUnit {
 
     /// `self` if the CPU has it.
     pub fn check(self) -> Result<Self, VectorUnitError> {
-        if self.is_available() {
-            Ok(self)
-        } else {
-            let names: Vec<&str> = Self::available().map(|u| u.name()).collect();
-            Err(VectorUnitError::Unavailable(self, names.join(", ")))
-        }
+        CheckedUnit::new(self).map(CheckedUnit::unit)
     }
 
     /// The name used on command lines.
@@ -103,12 +130,12 @@ impl FromStr for VectorUnit {
     }
 }
 
-/// Defines `$name(unit, args…)`, which runs the `#[inline(always)]` function `$body(args…)`
+/// Defines `$name(unit: CheckedUnit, args…)`, which runs the `#[inline(always)]` function `$body(args…)`
 /// compiled for `unit` (one copy per unit, with the unit's target features enabled).
 macro_rules! multiversion {
     ($vis:vis fn $name:ident<$(const $c:ident: $ct:ty),*>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?
         => $body:ident) => {
-        $vis fn $name<$(const $c: $ct),*>(unit: $crate::simd::VectorUnit, $($arg: $ty),*) $(-> $ret)? {
+        $vis fn $name<$(const $c: $ct),*>(unit: $crate::simd::CheckedUnit, $($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
             fn avx2<$(const $c: $ct),*>($($arg: $ty),*) $(-> $ret)? {
@@ -119,9 +146,9 @@ macro_rules! multiversion {
             fn avx512<$(const $c: $ct),*>($($arg: $ty),*) $(-> $ret)? {
                 $body::<$($c),*>($($arg),*)
             }
-            match unit {
-                // SAFETY: a unit other than the baseline is only ever chosen after
-                // `VectorUnit::check` found it on this CPU (see `Exec`).
+            match unit.unit() {
+                // SAFETY: a `CheckedUnit` is only ever built by `CheckedUnit::new`, which found
+                // the unit on this CPU (AVX2, or AVX-512 F and DQ: the features enabled above).
                 #[cfg(target_arch = "x86_64")]
                 $crate::simd::VectorUnit::Avx2 => unsafe { avx2::<$($c),*>($($arg),*) },
                 #[cfg(target_arch = "x86_64")]

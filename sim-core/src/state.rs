@@ -31,6 +31,24 @@ pub struct State {
     pub anchor: Vec3,
 }
 
+/// Every part of a [`State`], for [`State::from_parts`]: a state saved or received whole (a save
+/// file, a snapshot), moving frame and dissipated energy included.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateParts {
+    /// The target (γ-agent).
+    pub target: Body,
+    /// Agent positions q_i.
+    pub q: Vec<Vec3>,
+    /// Agent velocities p_i, one per position.
+    pub p: Vec<Vec3>,
+    /// The columns of the moving frame S.
+    pub frame: [Vec3; 3],
+    /// The energy dissipated by velocity alignment so far.
+    pub dissipated: f64,
+    /// The target's position in the moving frame.
+    pub anchor: Vec3,
+}
+
 /// How initial data are put on the tangent bundle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum InitialMode {
@@ -42,6 +60,7 @@ pub enum InitialMode {
 
 /// Initial data that cannot be used.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum StateError {
     /// No agents.
     #[error("the initial data has no agents")]
@@ -98,6 +117,46 @@ impl State {
         Ok(state)
     }
 
+    /// A state from all of its parts, validated like [`State::new`] (agents, one p per q, finite
+    /// values, and with [`InitialMode::Projected`] a direction for every position, which is then
+    /// projected); the moving frame, the dissipated energy and the anchor must be finite and are
+    /// kept verbatim. [`InitialMode::Raw`] keeps off-sphere data as they are.
+    pub fn from_parts(parts: StateParts, mode: InitialMode) -> Result<Self, StateError> {
+        let StateParts { target, q, p, frame, dissipated, anchor } = parts;
+        let mut state = State::new(target, q, p, mode)?;
+        let finite = |v: &Vec3| v.iter().all(|x| x.is_finite());
+        if !frame.iter().all(finite) {
+            return Err(StateError::NonFinite { body: "moving frame".to_string(), field: "S" });
+        }
+        if !dissipated.is_finite() {
+            return Err(StateError::NonFinite { body: "dissipated energy".to_string(), field: "value" });
+        }
+        if !finite(&anchor) {
+            return Err(StateError::NonFinite { body: "anchor".to_string(), field: "x_γ" });
+        }
+        state.frame = frame;
+        state.dissipated = dissipated;
+        state.anchor = anchor;
+        Ok(state)
+    }
+
+    /// Checks a state built elsewhere as [`State::from_parts`] would (one p per q, every value
+    /// finite; `need_direction`: no zero position).
+    pub(crate) fn validate(&self, need_direction: bool) -> Result<(), StateError> {
+        if self.q.len() != self.p.len() {
+            return Err(StateError::LengthMismatch { positions: self.q.len(), velocities: self.p.len() });
+        }
+        self.for_each_body(|name, q, p| check_body(name, q, p, need_direction))?;
+        let finite = |v: &Vec3| v.iter().all(|x| x.is_finite());
+        if !self.frame.iter().all(finite) || !self.dissipated.is_finite() || !finite(&self.anchor) {
+            return Err(StateError::NonFinite {
+                body: "the moving frame".to_string(),
+                field: "S, dissipated or anchor",
+            });
+        }
+        Ok(())
+    }
+
     /// A zeroed buffer of the same shape (for derivatives and RK4 stages).
     pub fn zeros_like(n: usize) -> Self {
         State {
@@ -136,11 +195,6 @@ impl State {
     pub fn is_finite(&self) -> bool {
         let ok = |v: &Vec3| v.iter().all(|x| x.is_finite());
         ok(&self.target.q) && ok(&self.target.p) && self.q.iter().all(|q| ok(&q)) && self.p.iter().all(|p| ok(&p))
-    }
-
-    /// The first body whose position is the zero vector, if any.
-    pub fn check_directions(&self) -> Result<(), StateError> {
-        self.for_each_body(|name, q, p| check_body(name, q, p, true))
     }
 
     /// Visits the target, then every agent in index order, stopping at the first error.

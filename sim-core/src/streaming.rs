@@ -66,7 +66,7 @@ pub(crate) fn step(
 ) {
     let hash = hashes.is_some();
     let (half, h6) = (0.5 * dt, dt / 6.0);
-    let (chunk, unit) = (model.chunk(), exec.unit());
+    let (chunk, unit) = (model.chunk(), exec.checked_unit());
     let n = y.n();
     let (yq, yp) = (y.q.slices(), y.p.slices());
 
@@ -192,17 +192,25 @@ impl Local {
     }
 
     /// Stage 2 from `y` = (q, p) and `a_1`: `q_2 = q + p h`, `p_2 = p + a_1 h`, `acc = k1`.
-    fn first_stage(&mut self, unit: crate::VectorUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+    fn first_stage(&mut self, unit: crate::simd::CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
         self.advance(unit, q, p, a, h, true);
     }
 
     /// The next stage from the current one (in place) and its acceleration: `q' = q + p_s h`,
     /// `p' = p + a_s h`, `acc += 2 k_s`.
-    fn next_stage(&mut self, unit: crate::VectorUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+    fn next_stage(&mut self, unit: crate::simd::CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
         self.advance(unit, q, p, a, h, false);
     }
 
-    fn advance(&mut self, unit: crate::VectorUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64, first: bool) {
+    fn advance(
+        &mut self,
+        unit: crate::simd::CheckedUnit,
+        q: Slices<'_>,
+        p: Slices<'_>,
+        a: &Block,
+        h: f64,
+        first: bool,
+    ) {
         let len = q.len();
         let Local { q: lq, p: lp, acc_q, acc_p } = self;
         // The velocity of the current stage is the derivative of the position: p of `y` for
@@ -219,7 +227,7 @@ impl Local {
     }
 
     /// `y ← y + (acc + k4) h/6` for the block's `y` components.
-    fn finish(&self, unit: crate::VectorUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
+    fn finish(&self, unit: crate::simd::CheckedUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
         let len = q[0].len();
         for (c, y) in q.into_iter().enumerate() {
             final_update(unit, y, &self.acc_q[c][..len], &self.p[c][..len], h6);

@@ -27,6 +27,7 @@ pub struct StepConfig {
 
 /// A run that cannot be set up.
 #[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
 pub enum WorldError {
     /// dt ≤ 0 or not finite.
     #[error("dt must be a finite number > 0, got {dt}")]
@@ -54,9 +55,21 @@ pub enum WorldError {
     /// The vector unit asked for is not on this CPU.
     #[error(transparent)]
     VectorUnit(#[from] VectorUnitError),
+    /// The held input `u_γ` of a restored run is not finite.
+    #[error("the held input u_γ has a non-finite component")]
+    NonFiniteInput,
     /// The streaming schedule was asked for a model whose agents couple otherwise.
     #[error("the streaming schedule needs model = \"sphere\" with the mean field (no kernel) and psi = 0")]
     ScheduleNotForModel,
+}
+
+/// The checks a state passes before a world integrates it ([`World::at_step`], [`World::restore`]).
+fn check_state(model: &Model, state: &State) -> Result<(), WorldError> {
+    if state.n() != model.n() {
+        return Err(WorldError::AgentCount { state: state.n(), model: model.n() });
+    }
+    state.validate(model.spec().geometry == Geometry::Sphere)?;
+    Ok(())
 }
 
 /// The simulation: `t = step · dt`, never accumulated.
@@ -84,12 +97,8 @@ impl World {
         if !(config.dt.is_finite() && config.dt > 0.0) {
             return Err(WorldError::InvalidTimeStep { dt: config.dt });
         }
-        if state.n() != model.n() {
-            return Err(WorldError::AgentCount { state: state.n(), model: model.n() });
-        }
-        if model.spec().geometry == Geometry::Sphere {
-            state.check_directions()?;
-        } else if config.projection {
+        check_state(&model, &state)?;
+        if model.spec().geometry != Geometry::Sphere && config.projection {
             return Err(WorldError::ProjectionOnFlat);
         }
         let rk4 = Rk4::with_schedule(&model, config.schedule).ok_or(WorldError::ScheduleNotForModel)?;
@@ -178,10 +187,13 @@ impl World {
         &self.model
     }
 
-    /// Replaces the state and the step counter (restore from a saved run).
+    /// Replaces the state and the step counter (restore from a saved run), after the checks of
+    /// [`World::at_step`]: as many agents as the model, one p per q, finite values, a direction
+    /// for every position on the sphere, and a finite held input. A refused state changes nothing.
     pub fn restore(&mut self, state: State, step: u64, held: Vec3) -> Result<(), WorldError> {
-        if state.n() != self.model.n() {
-            return Err(WorldError::AgentCount { state: state.n(), model: self.model.n() });
+        check_state(&self.model, &state)?;
+        if !held.iter().all(|x| x.is_finite()) {
+            return Err(WorldError::NonFiniteInput);
         }
         self.state = state;
         self.step = step;
@@ -210,7 +222,7 @@ impl World {
     pub fn state_hash(&self) -> u64 {
         match self.rk4.chunk_hashes() {
             Some(chunks) if self.hashes_current => {
-                crate::diagnostics::state_hash_of_chunks(self.exec.unit(), &self.state, chunks)
+                crate::diagnostics::state_hash_of_chunks(self.exec.checked_unit(), &self.state, chunks)
             }
             _ => crate::diagnostics::state_hash(&self.state, &self.exec),
         }
@@ -222,5 +234,83 @@ impl World {
     pub fn hash_every_step(&mut self, on: bool) {
         self.rk4.set_hashing(&self.model, on);
         self.hashes_current = false;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{scenario, Scenario, Vectors};
+
+    fn world() -> World {
+        let sc = Scenario::parse(scenario::builtin("paper-complete-exact").unwrap(), &[], None).unwrap();
+        sc.world().unwrap()
+    }
+
+    /// `restore(state)` refuses with `expect` and leaves the world as it was.
+    fn refused(state: State, held: Vec3, expect: impl Fn(&WorldError) -> bool) {
+        let mut w = world();
+        w.step_n(3);
+        let before = (w.state().clone(), w.step_index(), w.held_input());
+        let err = w.restore(state, 99, held).unwrap_err();
+        assert!(expect(&err), "unexpected refusal: {err}");
+        assert_eq!((w.state().clone(), w.step_index(), w.held_input()), before);
+    }
+
+    #[test]
+    fn restore_accepts_a_valid_state() {
+        let mut w = world();
+        let saved = w.state().clone();
+        w.step_n(5);
+        w.restore(saved.clone(), 0, Vec3::zeros()).unwrap();
+        assert_eq!((w.state(), w.step_index()), (&saved, 0));
+    }
+
+    #[test]
+    fn restore_refuses_another_number_of_agents() {
+        let mut s = world().state().clone();
+        s.q = Vectors::from(&s.q.to_vec()[1..]);
+        s.p = Vectors::from(&s.p.to_vec()[1..]);
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::AgentCount { .. }));
+    }
+
+    #[test]
+    fn restore_refuses_fewer_velocities_than_positions() {
+        let mut s = world().state().clone();
+        s.p = Vectors::from(&s.p.to_vec()[1..]);
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::State(StateError::LengthMismatch { .. })));
+    }
+
+    #[test]
+    fn restore_refuses_a_non_finite_position_or_velocity() {
+        let mut s = world().state().clone();
+        s.q.set(1, Vec3::new(f64::NAN, 0.0, 1.0));
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::State(StateError::NonFinite { field: "q", .. })));
+        let mut s = world().state().clone();
+        s.target.p = Vec3::new(0.0, f64::INFINITY, 0.0);
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::State(StateError::NonFinite { field: "p", .. })));
+    }
+
+    #[test]
+    fn restore_refuses_a_non_finite_frame_or_dissipated_energy() {
+        let mut s = world().state().clone();
+        s.frame[2].x = f64::NAN;
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::State(StateError::NonFinite { .. })));
+        let mut s = world().state().clone();
+        s.dissipated = f64::INFINITY;
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::State(StateError::NonFinite { .. })));
+    }
+
+    #[test]
+    fn restore_refuses_a_zero_position_on_the_sphere() {
+        let mut s = world().state().clone();
+        s.q.set(0, Vec3::zeros());
+        refused(s, Vec3::zeros(), |e| matches!(e, WorldError::State(StateError::ZeroPosition { .. })));
+    }
+
+    #[test]
+    fn restore_refuses_a_non_finite_held_input() {
+        let s = world().state().clone();
+        refused(s, Vec3::new(0.0, f64::NAN, 0.0), |e| matches!(e, WorldError::NonFiniteInput));
     }
 }

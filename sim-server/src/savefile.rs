@@ -11,7 +11,7 @@
 
 use anyhow::{bail, ensure, Context, Result};
 use sim_core::diagnostics::{BITS_VERSION, HASH_VERSION};
-use sim_core::{Body, State, Vec3, World};
+use sim_core::{Body, State, StateParts, Vec3, World};
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"STSAVE02";
@@ -110,12 +110,10 @@ pub fn load(path: &Path, n: usize) -> Result<Saved> {
     let frame = [vec3(), vec3(), vec3()];
     let dissipated = vec3().x;
     let anchor = vec3();
-    let mut state = State::new(target, q, p, sim_core::InitialMode::Raw)
+    let parts = StateParts { target, q, p, frame, dissipated, anchor };
+    let state = State::from_parts(parts, sim_core::InitialMode::Raw)
         .with_context(|| format!("{} holds an unusable state", path.display()))?;
     ensure!(held.iter().all(|x| x.is_finite()), "{} holds a non-finite input", path.display());
-    state.frame = frame;
-    state.dissipated = dissipated;
-    state.anchor = anchor;
     Ok(Saved { step, held, state })
 }
 

@@ -119,7 +119,7 @@ fn run() -> Result<ExitCode> {
             samples.clear();
         }
         epoch = Some(h.epoch);
-        let state = snap.to_state();
+        let state = snap.to_state().with_context(|| format!("the snapshot of step {}", h.step))?;
         let m = Metrics::of(&spec, &state);
         let p = predicted.get_or_insert_with(|| Prediction::new(&spec, m.energy));
         samples.push((h.t, m.d));
