@@ -711,6 +711,8 @@ pub struct ConnectArgs {
     pub timeout: f64,
     /// How to wait for snapshots: block (no CPU while waiting), spin (a core busy, a snapshot
     /// seen within a µs) or hybrid[:US] (spin that long, then block).
+    // `[:US]` is help text for clap (an optional part), not a rustdoc link.
+    #[allow(rustdoc::broken_intra_doc_links)]
     #[arg(long, default_value = "block", value_parser = WaitStrategy::parse)]
     pub wait: WaitStrategy,
 }

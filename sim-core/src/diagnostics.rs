@@ -6,7 +6,6 @@ use crate::model::{Geometry, ModelSpec};
 use crate::simd::{multiversion, CheckedUnit};
 use crate::state::State;
 use crate::vectors::Slices;
-use nalgebra::{Matrix3, Matrix6};
 
 /// The per-sample measurements of a state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -111,7 +110,7 @@ pub fn energy(spec: &ModelSpec, state: &State) -> f64 {
 
 /// The version of [`state_hash`]'s algorithm, written into journals and save files so that a
 /// file hashed otherwise is refused by name. 1: the first release's four FNV lanes; 2: the
-/// [`HASH_LANES`] lanes per chunk combined as a polynomial (this one).
+/// 64 lanes per chunk combined as a polynomial (this one).
 pub const HASH_VERSION: u32 = 2;
 
 /// The version of the state's bits: bumped by every change that gives the same scenario and
@@ -125,15 +124,21 @@ pub const BITS_VERSION: u32 = 2;
 /// A 64-bit fingerprint of the motion's exact bits (target, then agents' q and p), the same for
 /// any number of threads and any vector unit.
 ///
-/// Each chunk of agents ([`crate::parallel::CHUNK`]) is hashed by [`HASH_LANES`] interleaved
-/// FNV-1a-style lanes (`h = (h ^ word) · P`, a bijection in h for every word, so any changed
-/// word changes the result) that take the chunk's q.x array, then q.y, …, p.z, agent `j` of the
-/// chunk going to lane `j mod 64`; the lanes are folded the same way in lane order and mixed.
+/// Not FNV-1a itself: each chunk of 1024 agents is hashed by 64 interleaved lanes of FNV-1a's
+/// step (`h = (h ^ word) · P` with FNV's offset and prime, a bijection in h for every word, so
+/// any changed word changes the result) that take the chunk's q.x array, then q.y, …, p.z,
+/// agent `j` of the chunk going to lane `j mod 64`; the lanes are folded the same way in lane
+/// order, then mixed by MurmurHash3's 64-bit finaliser.
 /// The lanes are independent chains, so the loop runs on vector multiplies (AVX-512DQ) where
 /// one chain would wait on each multiply. The target and the chunk hashes are then combined as a
 /// polynomial `H = Σ h_c B^(k-c)` mod 2^64, which is exactly associative, so threads may combine
 /// neighbouring chunks in any grouping.
-pub fn state_hash(state: &State, exec: &crate::parallel::Exec) -> u64 {
+pub fn state_hash(state: &State) -> u64 {
+    state_hash_on(state, &crate::parallel::Exec::serial())
+}
+
+/// [`state_hash`] with the chunks on `exec`'s threads and vector unit (the same value).
+pub(crate) fn state_hash_on(state: &State, exec: &crate::parallel::Exec) -> u64 {
     let (q, p) = (state.q.slices(), state.p.slices());
     let agents = exec.reduce_chunks(
         crate::parallel::CHUNK,
@@ -177,7 +182,7 @@ const HASH_PRIME: u64 = 0x0000_0100_0000_01b3;
 
 /// Lanes of the state hash: enough independent chains to cover the latency of a vector 64-bit
 /// multiply (8 lanes per AVX-512 instruction, ≈ 15 cycles).
-pub const HASH_LANES: usize = 64;
+pub(crate) const HASH_LANES: usize = 64;
 
 /// The lanes' hash of six word arrays of one length, folded and mixed to one word.
 #[inline(always)]
@@ -214,9 +219,10 @@ pub type Eigenvalue = (f64, f64);
 /// What the theory predicts for a parameter set (MODEL.md §6).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
-    /// Eigenvalues of M (Prop 4.1, with erratum E5), computed numerically.
+    /// Eigenvalues of M (Prop 4.1, with erratum E5), in closed form: M is block triangular, its
+    /// spectrum that of M_∞ with bonding `c_q` and with `c_q + σ` ([`eigenvalues_m_inf`]).
     pub eigenvalues_m: Vec<Eigenvalue>,
-    /// Eigenvalues of M_∞ (Prop 4.3), computed numerically.
+    /// Eigenvalues of M_∞ (Prop 4.3), in closed form ([`eigenvalues_m_inf`]).
     pub eigenvalues_m_inf: Vec<Eigenvalue>,
     /// `μ = -max Re λ(M)`: the decay rate of the quadratic functionals.
     pub mu: f64,
@@ -232,32 +238,6 @@ pub struct Prediction {
     pub theorem2_d: f64,
     /// The paper's empirical practical bound `2/√c_p` (Fig 3/4).
     pub practical_bound: f64,
-}
-
-/// The matrix M of Prop 4.1, with erratum E5 (`M(3,5) = -σ`).
-pub fn matrix_m(c_q: f64, c_p: f64, sigma: f64) -> Matrix6<f64> {
-    let cs = c_q + sigma;
-    #[rustfmt::skip]
-    let m = Matrix6::new(
-        0.0,       2.0,        0.0,       0.0,        0.0,        0.0,
-        -c_q,      -c_p,       1.0,       -sigma / 2.0, 0.0,      0.0,
-        0.0,       -2.0 * c_q, -2.0 * c_p, 0.0,       -sigma,     0.0,
-        0.0,       0.0,        0.0,       0.0,        2.0,        0.0,
-        0.0,       0.0,        0.0,       -cs,        -c_p,       1.0,
-        0.0,       0.0,        0.0,       0.0,        -2.0 * cs,  -2.0 * c_p,
-    );
-    m
-}
-
-/// The matrix M_∞ of Prop 4.3.
-pub fn matrix_m_inf(c_q: f64, c_p: f64) -> Matrix3<f64> {
-    #[rustfmt::skip]
-    let m = Matrix3::new(
-        0.0,  2.0,        0.0,
-        -c_q, -c_p,       1.0,
-        0.0,  -2.0 * c_q, -2.0 * c_p,
-    );
-    m
 }
 
 fn sorted(mut ev: Vec<Eigenvalue>) -> Vec<Eigenvalue> {
@@ -338,4 +318,66 @@ pub fn fit_decay_rate(samples: impl IntoIterator<Item = (f64, f64)>, t0: f64, t1
     }
     let slope = (nf * sty - st * sy) / denom;
     Some(DecayFit { rate: -slope, t0, t1, samples: n })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Matrix6};
+
+    /// The matrix M of Prop 4.1, with erratum E5 (`M(3,5) = -σ`).
+    fn matrix_m(c_q: f64, c_p: f64, sigma: f64) -> Matrix6<f64> {
+        let cs = c_q + sigma;
+        #[rustfmt::skip]
+        let m = Matrix6::new(
+            0.0,       2.0,        0.0,       0.0,        0.0,        0.0,
+            -c_q,      -c_p,       1.0,       -sigma / 2.0, 0.0,      0.0,
+            0.0,       -2.0 * c_q, -2.0 * c_p, 0.0,       -sigma,     0.0,
+            0.0,       0.0,        0.0,       0.0,        2.0,        0.0,
+            0.0,       0.0,        0.0,       -cs,        -c_p,       1.0,
+            0.0,       0.0,        0.0,       0.0,        -2.0 * cs,  -2.0 * c_p,
+        );
+        m
+    }
+
+    /// The matrix M_∞ of Prop 4.3.
+    fn matrix_m_inf(c_q: f64, c_p: f64) -> Matrix3<f64> {
+        #[rustfmt::skip]
+        let m = Matrix3::new(
+            0.0,  2.0,        0.0,
+            -c_q, -c_p,       1.0,
+            0.0,  -2.0 * c_q, -2.0 * c_p,
+        );
+        m
+    }
+
+    #[test]
+    fn closed_form_eigenvalues_match_a_numerical_decomposition() {
+        for (c_q, c_p, sigma) in [(5.0, 0.1, 1.0), (4.0, 4.0, 1.0), (1.0, 8.0, 2.0), (0.5, 1.0, 0.25)] {
+            let mut spec = crate::Scenario::parse(crate::scenario::builtin("paper-complete-exact").unwrap(), &[], None)
+                .unwrap()
+                .model
+                .spec()
+                .clone();
+            (spec.c_q, spec.c_p, spec.sigma) = (c_q, c_p, sigma);
+            let p = Prediction::new(&spec, 0.0);
+            for (matrix, closed) in [
+                (matrix_m(c_q, c_p, sigma), &p.eigenvalues_m),
+                (matrix_m_inf(c_q, c_p).fixed_resize::<6, 6>(0.0), &p.eigenvalues_m_inf),
+            ] {
+                let schur =
+                    nalgebra::linalg::Schur::try_new(matrix, 1e-14, 100_000).expect("Schur converges for damped M");
+                let mut numeric: Vec<(f64, f64)> = schur.complex_eigenvalues().iter().map(|z| (z.re, z.im)).collect();
+                // Match as multisets: equal real parts make any sort order arbitrary. The
+                // tolerance allows for the defective triple root at c_p² = 4c_q (error ~ eps^(1/3)).
+                for a in closed {
+                    let k = numeric
+                        .iter()
+                        .position(|b| (a.0 - b.0).abs() < 1e-4 && (a.1 - b.1).abs() < 1e-4)
+                        .unwrap_or_else(|| panic!("{a:?} not among {numeric:?} for {:?}", (c_q, c_p, sigma)));
+                    numeric.swap_remove(k);
+                }
+            }
+        }
+    }
 }

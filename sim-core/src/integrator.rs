@@ -5,7 +5,7 @@
 //! sum `k1 + 2 k2 + 2 k3 + k4`, so the agents' data stream through memory four times per step,
 //! not eight. The arithmetic is written out term by term in the classical order
 //! (`y + h·k`, then `y + (((k1 + 2 k2) + 2 k3) + k4)·h/6`), so the bits are those of the textbook
-//! scheme. All buffers are allocated once in [`Rk4::new`]; a step allocates nothing.
+//! scheme. All buffers are allocated once, when the [`crate::World`] is built; a step allocates nothing.
 
 use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
@@ -18,7 +18,7 @@ use crate::vectors::{SlicesMut, Vectors};
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
 #[derive(Debug, Clone)]
-pub struct Rk4 {
+pub(crate) struct Rk4 {
     /// Stage inputs, used alternately.
     stage: [State; 2],
     /// `k1 + 2 k2 + 2 k3 + ...` of the agents so far.
@@ -53,7 +53,7 @@ pub enum Schedule {
     Stages,
     /// The four stages of each block of agents at once, the stage means recomputed in three
     /// read-only passes (7 evaluations per agent, a fifth of the memory traffic; the mean field
-    /// on the sphere without flocking only, see [`crate::streaming`]).
+    /// on the sphere without flocking only).
     Streaming,
 }
 
@@ -91,7 +91,7 @@ pub const STREAMING_FROM: usize = 262_144;
 
 /// How `u_γ` is supplied to a step.
 #[derive(Debug, Clone, Copy)]
-pub enum Input<'a> {
+pub(crate) enum Input<'a> {
     /// Evaluate the model's built-in target law at each stage time.
     Law(&'a crate::model::TargetLaw),
     /// Hold this input over the whole step (zero-order hold).
@@ -109,13 +109,8 @@ impl Input<'_> {
 }
 
 impl Rk4 {
-    /// Buffers for `model`'s agents, on the automatic schedule.
-    pub fn new(model: &Model) -> Self {
-        Self::with_schedule(model, Schedule::Auto).expect("the automatic schedule fits every model")
-    }
-
     /// Buffers for `model`'s agents on `schedule`; `None` if the model cannot stream.
-    pub fn with_schedule(model: &Model, schedule: Schedule) -> Option<Self> {
+    pub(crate) fn with_schedule(model: &Model, schedule: Schedule) -> Option<Self> {
         let n = model.n();
         let streaming = match schedule {
             Schedule::Auto => model.is_local_sphere() && n >= STREAMING_FROM,
@@ -152,7 +147,7 @@ impl Rk4 {
     }
 
     /// The schedule in use ([`Schedule::Stages`] or [`Schedule::Streaming`]).
-    pub fn schedule(&self) -> Schedule {
+    pub(crate) fn schedule(&self) -> Schedule {
         if self.streaming.is_some() {
             Schedule::Streaming
         } else {
@@ -161,7 +156,7 @@ impl Rk4 {
     }
 
     /// Advances `y` from time `t` to `t + dt`; the bits do not depend on `exec`'s threads.
-    pub fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
+    pub(crate) fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
         if self.streaming.is_some() {
             return self.step_streaming(model, input, t, dt, y, exec);
         }

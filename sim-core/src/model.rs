@@ -196,7 +196,7 @@ pub struct Model {
 /// Per-stage working memory of the right-hand side: unit positions for the flocking term and
 /// the per-chunk partials of every reduction (see [`crate::parallel`]).
 #[derive(Debug, Clone, Default)]
-pub struct Scratch {
+pub(crate) struct Scratch {
     pub(crate) unit: Vec<Vec3>,
     sums: Vec<Vec3>,
     pub(crate) kinetic: Vec<f64>,
@@ -204,7 +204,7 @@ pub struct Scratch {
 
 impl Scratch {
     /// Scratch for `n` agents in chunks of `chunk` (see [`Model::chunk`]).
-    pub fn new(n: usize, chunk: usize) -> Self {
+    pub(crate) fn new(n: usize, chunk: usize) -> Self {
         let k = n_chunks(n, chunk);
         Scratch { unit: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k] }
     }
@@ -402,13 +402,29 @@ impl Model {
         }
     }
 
-    /// Writes `dy = f(y)` for the input `u = u_γ(t)`. Allocates nothing.
+    /// The right-hand side `f(y)` for the input `u = u_γ(t)`, on the calling thread (for tests
+    /// and analysis: it allocates its result and working memory; the integrator never calls it).
     ///
-    /// `dy` also receives the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
-    /// (MODEL.md §6); these are diagnostics and never feed back into the motion. The result does
-    /// not depend on `exec`'s number of threads. (The integrator fuses this with its stage
-    /// updates, see [`crate::Rk4`]; both use the same per-agent code.)
-    pub fn derivative(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
+    /// The result also holds the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
+    /// (MODEL.md §6); these are diagnostics and never feed back into the motion. The integrator
+    /// fuses the same per-agent code with its stage updates (see [`crate::integrator`]), so the bits
+    /// are those of a step's first stage.
+    ///
+    /// # Panics
+    ///
+    /// If `y` has another number of agents than the model.
+    pub fn derivative(&self, u: &Vec3, y: &State) -> State {
+        assert_eq!(y.n(), self.n(), "the state has {} agents but the model has n = {}", y.n(), self.n());
+        let mut dy = State::zeros_like(self.n());
+        let mut scratch = Scratch::new(self.n(), self.chunk());
+        self.derivative_into(u, y, &mut dy, &mut scratch, &Exec::serial());
+        dy
+    }
+
+    /// Writes `dy = f(y)` into buffers of the model's shape ([`Scratch::new`] for `n` agents and
+    /// the model's chunk). Allocates nothing. The result does not depend on `exec`'s threads.
+    fn derivative_into(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
+        assert_eq!(scratch.kinetic.len(), n_chunks(self.n(), self.chunk()), "scratch of another shape");
         let stage = self.prepare(u, y, scratch, exec);
         let Scratch { unit, kinetic, .. } = scratch;
         let unit: &[Vec3] = unit;

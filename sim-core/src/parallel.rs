@@ -13,29 +13,28 @@ use std::ops::Range;
 
 /// Agents per chunk for O(N) work per step (the mean field, the state hash): large enough that
 /// a chunk's work dwarfs the cost of handing it to a thread.
-pub const CHUNK: usize = 1024;
+pub(crate) const CHUNK: usize = 1024;
 
 /// Agents per chunk for O(N²) work (pairwise kernels, flocking): each agent sums over all the
 /// others, so small chunks already carry enough work and spread well over the threads (at most
 /// this many; fewer agents get smaller chunks, see [`crate::Model::chunk`]).
-pub const PAIRWISE_CHUNK: usize = 32;
+pub(crate) const PAIRWISE_CHUNK: usize = 32;
 
 /// The number of chunks of `n` agents.
-pub fn n_chunks(n: usize, chunk: usize) -> usize {
+pub(crate) fn n_chunks(n: usize, chunk: usize) -> usize {
     n.div_ceil(chunk).max(1)
 }
 
 /// The agent range of chunk `c`.
-pub fn chunk_range(c: usize, n: usize, chunk: usize) -> Range<usize> {
+pub(crate) fn chunk_range(c: usize, n: usize, chunk: usize) -> Range<usize> {
     let start = c * chunk;
     start.min(n)..(start + chunk).min(n)
 }
 
 /// Runs chunk work serially or on a private thread pool, on one [`VectorUnit`].
 #[derive(Debug)]
-pub struct Exec {
+pub(crate) struct Exec {
     pool: Option<rayon::ThreadPool>,
-    threads: usize,
     unit: CheckedUnit,
 }
 
@@ -51,12 +50,12 @@ pub struct ExecError {
 
 impl Exec {
     /// Everything on the calling thread.
-    pub fn serial() -> Self {
-        Exec { pool: None, threads: 1, unit: CheckedUnit::best() }
+    pub(crate) fn serial() -> Self {
+        Exec { pool: None, unit: CheckedUnit::best() }
     }
 
     /// `threads` workers (1 means serial).
-    pub fn with_threads(threads: usize) -> Result<Self, ExecError> {
+    pub(crate) fn with_threads(threads: usize) -> Result<Self, ExecError> {
         if threads <= 1 {
             return Ok(Self::serial());
         }
@@ -65,22 +64,17 @@ impl Exec {
             .thread_name(|i| format!("sim-core-{i}"))
             .build()
             .map_err(|e| ExecError { threads, reason: e.to_string() })?;
-        Ok(Exec { pool: Some(pool), threads, unit: CheckedUnit::best() })
+        Ok(Exec { pool: Some(pool), unit: CheckedUnit::best() })
     }
 
     /// The same workers on `unit` instead of the best unit of the CPU (which is the default).
-    pub fn with_unit(self, unit: VectorUnit) -> Result<Self, VectorUnitError> {
+    pub(crate) fn with_unit(self, unit: VectorUnit) -> Result<Self, VectorUnitError> {
         Ok(Exec { unit: CheckedUnit::new(unit)?, ..self })
-    }
-
-    /// The number of worker threads.
-    pub fn threads(&self) -> usize {
-        self.threads
     }
 
     /// The vector unit the agent loops run on (available on this CPU: [`Exec::with_unit`]
     /// checked it).
-    pub fn unit(&self) -> VectorUnit {
+    pub(crate) fn unit(&self) -> VectorUnit {
         self.unit.unit()
     }
 
@@ -92,7 +86,7 @@ impl Exec {
     /// Runs `f` on the pool (when there is one and `n` spans several chunks), so that the chunk
     /// loops inside it start on a worker: entering the pool from outside queues a job (rayon's
     /// injector allocates a block every 63 entries), entering from inside does not.
-    pub fn install<R: Send>(&self, n: usize, chunk: usize, f: impl FnOnce() -> R + Send) -> R {
+    pub(crate) fn install<R: Send>(&self, n: usize, chunk: usize, f: impl FnOnce() -> R + Send) -> R {
         match self.pool_for(n, chunk) {
             Some(pool) => pool.install(f),
             None => f(),
@@ -105,7 +99,7 @@ impl Exec {
 
     /// Calls `f(c, chunk c of parts)` for every chunk of `size` agents and stores its result in
     /// `out[c]` (`out.len()` = [`n_chunks`]`(parts.len(), size)`).
-    pub fn map_chunks<P, T, F>(&self, size: usize, parts: P, out: &mut [T], f: F)
+    pub(crate) fn map_chunks<P, T, F>(&self, size: usize, parts: P, out: &mut [T], f: F)
     where
         P: Split,
         T: Send,
@@ -126,7 +120,7 @@ impl Exec {
     }
 
     /// Calls `f(c, chunk c of parts)` for every chunk of `size` agents.
-    pub fn for_chunks<P, F>(&self, size: usize, parts: P, f: F)
+    pub(crate) fn for_chunks<P, F>(&self, size: usize, parts: P, f: F)
     where
         P: Split,
         F: Fn(usize, P::Chunk) + Sync + Send,
@@ -141,7 +135,7 @@ impl Exec {
     }
 
     /// Stores `f(chunk range c)` in `out[c]` for every chunk of `n` agents.
-    pub fn map_ranges<T, F>(&self, chunk: usize, n: usize, out: &mut [T], f: F)
+    pub(crate) fn map_ranges<T, F>(&self, chunk: usize, n: usize, out: &mut [T], f: F)
     where
         T: Send,
         F: Fn(Range<usize>) -> T + Sync + Send,
@@ -163,7 +157,7 @@ impl Exec {
     /// Folds `f(chunk range)` over the chunks of `n` agents with `combine`, which must be exactly
     /// associative (integer arithmetic, not floating point): then the result does not depend on
     /// how the chunks were split between threads.
-    pub fn reduce_chunks<T, F, C>(&self, chunk: usize, n: usize, identity: T, f: F, combine: C) -> T
+    pub(crate) fn reduce_chunks<T, F, C>(&self, chunk: usize, n: usize, identity: T, f: F, combine: C) -> T
     where
         T: Send + Sync + Copy,
         F: Fn(Range<usize>) -> T + Sync + Send,
@@ -184,15 +178,11 @@ impl Exec {
 
 /// Per-agent data that splits into the same consecutive chunks serially and on the pool: a
 /// mutable slice, the component arrays of [`Vectors`] (cut alike), or a pair of such.
-pub trait Split: Send + Sized {
+pub(crate) trait Split: Send + Sized {
     /// One chunk of it.
     type Chunk: Send;
     /// The number of agents.
     fn len(&self) -> usize;
-    /// Whether there are no agents.
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
     /// The chunks of `size` agents, in order.
     fn chunks(self, size: usize) -> impl Iterator<Item = Self::Chunk>;
     /// The same chunks for the pool.

@@ -20,15 +20,15 @@ pub struct ScenarioFile {
     pub description: String,
     /// `sphere` (default) or `flat`.
     #[serde(default = "default_model")]
-    pub model: GeometryKey,
+    pub(crate) model: GeometryKey,
     /// `none`, `paper`, `exact` (sphere) or `none`, `target` (flat).
-    pub law: LawKey,
+    pub(crate) law: LawKey,
     /// The cooperative coupling σ (κ of a kernel).
     #[serde(default = "one")]
     pub sigma: f64,
     /// `mean-field` (default, O(N)), `constant` (pairwise, O(N²)) or `cucker-smale`.
     #[serde(default = "default_kernel")]
-    pub kernel: KernelKey,
+    pub(crate) kernel: KernelKey,
     /// The Cucker–Smale exponent β.
     #[serde(default)]
     pub beta: f64,
@@ -44,7 +44,7 @@ pub struct ScenarioFile {
     pub k0: f64,
     /// `periodic` (`a (cos t, sin t, 1)`, default), `constant` (`u`) or `external`.
     #[serde(default = "default_target_law")]
-    pub target_law: TargetLawKey,
+    pub(crate) target_law: TargetLawKey,
     /// The amplitude of the periodic target law.
     #[serde(default = "half")]
     pub a: f64,
@@ -62,7 +62,7 @@ pub struct ScenarioFile {
     pub projection: bool,
     /// `projected` or `raw`; default `projected` for the file's data, `raw` for a states CSV.
     #[serde(default)]
-    pub initial: Option<InitialKey>,
+    pub(crate) initial: Option<InitialKey>,
     /// The window of the decay-rate fit, `[t0, t1]` (default `[0.2, 0.75] · until`).
     #[serde(default)]
     pub fit_window: Option<[f64; 2]>,
@@ -103,7 +103,7 @@ pub struct RandomData {
 /// `model = ...`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum GeometryKey {
+pub(crate) enum GeometryKey {
     /// The unit sphere.
     Sphere,
     /// Flat R³.
@@ -113,7 +113,7 @@ pub enum GeometryKey {
 /// `law = ...`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum LawKey {
+pub(crate) enum LawKey {
     /// U = 0.
     None,
     /// U1 as printed.
@@ -127,7 +127,7 @@ pub enum LawKey {
 /// `kernel = ...`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum KernelKey {
+pub(crate) enum KernelKey {
     /// Constant σ through the mean (O(N)).
     MeanField,
     /// Constant σ pair by pair (O(N²)).
@@ -139,7 +139,7 @@ pub enum KernelKey {
 /// `target_law = ...`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum TargetLawKey {
+pub(crate) enum TargetLawKey {
     /// `a (cos t, sin t, 1)`.
     Periodic,
     /// The constant `u`.
@@ -151,7 +151,7 @@ pub enum TargetLawKey {
 /// `initial = ...`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum InitialKey {
+pub(crate) enum InitialKey {
     /// Normalise q, then remove p's normal part.
     Projected,
     /// Verbatim.

@@ -1,5 +1,5 @@
 //! The state of a run: the target and the agents (by component, see [`Vectors`]), plus the moving frame of Section 5.1 that
-//! is integrated alongside as a diagnostic. Scratch memory lives elsewhere ([`crate::Rk4`]).
+//! is integrated alongside as a diagnostic. Scratch memory lives elsewhere (the integrator's `Rk4`).
 
 use crate::geometry::{dot, project_pair, Vec3};
 use crate::vectors::Vectors;

@@ -17,24 +17,24 @@ pub struct Vectors {
 
 /// Read-only component slices of consecutive vectors (a chunk of agents).
 #[derive(Debug, Clone, Copy)]
-pub struct Slices<'a> {
+pub(crate) struct Slices<'a> {
     /// x components.
-    pub x: &'a [f64],
+    pub(crate) x: &'a [f64],
     /// y components.
-    pub y: &'a [f64],
+    pub(crate) y: &'a [f64],
     /// z components.
-    pub z: &'a [f64],
+    pub(crate) z: &'a [f64],
 }
 
 /// Mutable component slices of consecutive vectors (a chunk of agents).
 #[derive(Debug)]
-pub struct SlicesMut<'a> {
+pub(crate) struct SlicesMut<'a> {
     /// x components.
-    pub x: &'a mut [f64],
+    pub(crate) x: &'a mut [f64],
     /// y components.
-    pub y: &'a mut [f64],
+    pub(crate) y: &'a mut [f64],
     /// z components.
-    pub z: &'a mut [f64],
+    pub(crate) z: &'a mut [f64],
 }
 
 impl Vectors {
@@ -83,12 +83,12 @@ impl Vectors {
     }
 
     /// All the component arrays.
-    pub fn slices(&self) -> Slices<'_> {
+    pub(crate) fn slices(&self) -> Slices<'_> {
         Slices { x: &self.x, y: &self.y, z: &self.z }
     }
 
     /// All the component arrays, mutable (their length cannot change).
-    pub fn slices_mut(&mut self) -> SlicesMut<'_> {
+    pub(crate) fn slices_mut(&mut self) -> SlicesMut<'_> {
         SlicesMut { x: &mut self.x, y: &mut self.y, z: &mut self.z }
     }
 }
@@ -155,11 +155,6 @@ impl<'a> Slices<'a> {
         self.x.len()
     }
 
-    /// Whether there are none.
-    pub fn is_empty(&self) -> bool {
-        self.x.is_empty()
-    }
-
     /// Vector `i`.
     #[inline(always)]
     pub fn get(&self, i: usize) -> Vec3 {
@@ -192,17 +187,6 @@ impl SlicesMut<'_> {
         self.x.len()
     }
 
-    /// Whether there are none.
-    pub fn is_empty(&self) -> bool {
-        self.x.is_empty()
-    }
-
-    /// Vector `i`.
-    #[inline(always)]
-    pub fn get(&self, i: usize) -> Vec3 {
-        Vec3::new(self.x[i], self.y[i], self.z[i])
-    }
-
     /// Sets vector `i`.
     #[inline(always)]
     pub fn set(&mut self, i: usize, v: Vec3) {
@@ -215,12 +199,6 @@ impl SlicesMut<'_> {
     #[inline(always)]
     pub fn as_slices(&self) -> Slices<'_> {
         Slices { x: self.x, y: self.y, z: self.z }
-    }
-
-    /// The same slices cut to `n` vectors (so that indexing below `n` needs no bounds check).
-    #[inline(always)]
-    pub fn truncate(self, n: usize) -> Self {
-        SlicesMut { x: &mut self.x[..n], y: &mut self.y[..n], z: &mut self.z[..n] }
     }
 }
 

@@ -215,7 +215,8 @@ impl World {
         });
     }
 
-    /// FNV-1a over the exact bits of the motion (target, agents), a determinism fingerprint.
+    /// The state hash ([`crate::diagnostics::state_hash`]: 64 FNV-style lanes per chunk of
+    /// agents, combined exactly) of the motion's bits (target, agents), a determinism fingerprint.
     ///
     /// After [`World::hash_every_step`] the step has computed it already, while the agents were
     /// in cache (the same value).
@@ -224,7 +225,7 @@ impl World {
             Some(chunks) if self.hashes_current => {
                 crate::diagnostics::state_hash_of_chunks(self.exec.checked_unit(), &self.state, chunks)
             }
-            _ => crate::diagnostics::state_hash(&self.state, &self.exec),
+            _ => crate::diagnostics::state_hash_on(&self.state, &self.exec),
         }
     }
 

@@ -160,10 +160,8 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
         spec.c_p = 0.0;
         spec.sigma = 0.0;
         let model = Model::new(spec).unwrap();
-        let mut dy = State::zeros_like(model.n());
-        let mut scratch = sim_core::model::Scratch::new(model.n(), model.chunk());
         let u = Vec3::new(0.5, 0.0, 0.5);
-        model.derivative(&u, &sc.initial, &mut dy, &mut scratch, &sim_core::parallel::Exec::serial());
+        let dy = model.derivative(&u, &sc.initial);
         (dy.p, dy.target.p)
     };
     let (none, _) = accel("none");
@@ -184,26 +182,8 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
     }
 }
 
-#[test]
-fn predicted_eigenvalues_match_a_numerical_decomposition() {
-    for (c_q, c_p, sigma) in [(5.0, 0.1, 1.0), (4.0, 4.0, 1.0), (1.0, 8.0, 2.0), (0.5, 1.0, 0.25)] {
-        let mut spec = scenario("paper-complete-exact", &[]).model.spec().clone();
-        (spec.c_q, spec.c_p, spec.sigma) = (c_q, c_p, sigma);
-        let p = Prediction::new(&spec, 0.0);
-        let schur = nalgebra::linalg::Schur::try_new(sim_core::diagnostics::matrix_m(c_q, c_p, sigma), 1e-14, 100_000)
-            .expect("Schur converges for damped M");
-        let mut numeric: Vec<(f64, f64)> = schur.complex_eigenvalues().iter().map(|z| (z.re, z.im)).collect();
-        // Match as multisets: equal real parts make any sort order arbitrary. The tolerance allows
-        // for the defective triple root at c_p² = 4c_q (error ~ eps^(1/3)).
-        for a in &p.eigenvalues_m {
-            let k = numeric
-                .iter()
-                .position(|b| (a.0 - b.0).abs() < 1e-4 && (a.1 - b.1).abs() < 1e-4)
-                .unwrap_or_else(|| panic!("{a:?} not among {numeric:?} for {:?}", (c_q, c_p, sigma)));
-            numeric.swap_remove(k);
-        }
-    }
-}
+// The closed-form eigenvalues are checked against a numerical decomposition of M and M_∞ in
+// `diagnostics`' unit tests (the matrices are internal).
 
 // The golden hashes (paper-complete-exact at step 1000 was 0x1415_9a0f_6828_c740 with bits v1, the
 // system libm's sin/cos) live in `golden.toml`, checked by `tests/golden.rs`.

@@ -126,9 +126,8 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
         sc.step.schedule = schedule;
         let mut world = sc.world().unwrap();
         world.hash_every_step(true);
-        let exec = sim_core::parallel::Exec::serial();
         for step in 0..5 {
-            let fresh = sim_core::diagnostics::state_hash(world.state(), &exec);
+            let fresh = sim_core::diagnostics::state_hash(world.state());
             assert_eq!(world.state_hash(), fresh, "{overrides:?} {schedule:?} {threads} threads, step {step}");
             world.step();
         }
@@ -137,25 +136,24 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
         let mut moved = state.clone();
         moved.q.set(0, moved.q.get(0) * 2.0);
         world.restore(moved.clone(), 7, sim_core::Vec3::zeros()).unwrap();
-        assert_eq!(world.state_hash(), sim_core::diagnostics::state_hash(&moved, &exec), "{overrides:?}: restored");
+        assert_eq!(world.state_hash(), sim_core::diagnostics::state_hash(&moved), "{overrides:?}: restored");
     }
 }
 
 #[test]
 fn the_state_hash_sees_a_single_bit() {
     let (h, mut state) = run(&["random.n=3000"], 2, 1);
-    let exec = sim_core::parallel::Exec::with_threads(2).unwrap();
-    assert_eq!(sim_core::diagnostics::state_hash(&state, &exec), h);
-    assert_eq!(sim_core::diagnostics::state_hash(&state, &sim_core::parallel::Exec::serial()), h);
+    // `h` came from a world on 2 threads; the serial hash agrees.
+    assert_eq!(sim_core::diagnostics::state_hash(&state), h);
     for i in [0, 1023, 1024, 2999] {
         let saved = state.p.get(i);
         let mut flipped = saved;
         flipped.y = f64::from_bits(saved.y.to_bits() ^ 1);
         state.p.set(i, flipped);
-        assert_ne!(sim_core::diagnostics::state_hash(&state, &exec), h, "a flipped bit of agent {i}");
+        assert_ne!(sim_core::diagnostics::state_hash(&state), h, "a flipped bit of agent {i}");
         state.p.set(i, saved);
     }
     // Swapping two agents is a different state too.
     state.q.swap(5, 2000);
-    assert_ne!(sim_core::diagnostics::state_hash(&state, &exec), h);
+    assert_ne!(sim_core::diagnostics::state_hash(&state), h);
 }

@@ -9,7 +9,6 @@
 use sim_client::sim_protocol;
 use sim_core::diagnostics::{state_hash, BITS_VERSION, HASH_VERSION};
 use sim_core::golden::{Entry, Manifest};
-use sim_core::parallel::Exec;
 use sim_core::{records, InitialMode, State, VectorUnit};
 use spheretrack_tests::{bin, remove_prefix, run_with_watchdog, unique_prefix, TestDir};
 use std::fmt::Write as _;
@@ -59,7 +58,7 @@ fn csv_hash(text: &str, step: u64) -> u64 {
     let rec = records::read_step(text, Some(step)).unwrap_or_else(|e| panic!("step {step}: {e}"));
     let (q, p) = rec.agents.iter().map(|b| (b.q, b.p)).unzip();
     let state = State::new(rec.target, q, p, InitialMode::Raw).unwrap();
-    state_hash(&state, &Exec::serial())
+    state_hash(&state)
 }
 
 /// Runs `entry` headless and returns its state hash at each of its steps.

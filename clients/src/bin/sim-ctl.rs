@@ -46,6 +46,8 @@ enum Request {
     /// Restore the state from a file.
     Restore { path: String },
     /// Set the pace: fast, realtime[:F] or lockstep.
+    // `[:F]` is help text for clap (an optional part), not a rustdoc link.
+    #[allow(rustdoc::broken_intra_doc_links)]
     Pace { pace: String },
     /// Shut the server down.
     Shutdown,

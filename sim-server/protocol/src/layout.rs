@@ -1,7 +1,7 @@
 //! The wire layout as data: every type's fields with their offsets and sizes, every enum's wire
 //! values, and the fingerprint of both that clients compare ([`protocol_hash`]).
 //!
-//! The types and enums are declared through [`wire_struct!`] and [`wire_enum!`], so the table a
+//! The types and enums are declared through `wire_struct!` and `wire_enum!`, so the table a
 //! test compares with `PROTOCOL.md` is generated from the very definitions, never kept by hand.
 
 /// One field of a wire type.
@@ -41,7 +41,7 @@ pub struct EnumTable {
     pub values: Vec<(u32, &'static str, &'static str)>,
 }
 
-/// A wire type declared with [`wire_struct!`].
+/// A wire type declared with `wire_struct!`.
 pub trait WireType {
     /// Its layout.
     fn layout() -> TypeLayout;
