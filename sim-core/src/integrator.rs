@@ -164,16 +164,16 @@ impl Rk4 {
         // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
         let u_half = input.at(t + half);
         let [a, b] = &mut self.stage;
-        let (acc_q, acc_p, scratch) = (&mut self.acc_q, &mut self.acc_p, &mut self.scratch);
-        let k1 = pass(model, &input.at(t), y, y, a, acc_q, acc_p, scratch, exec, half, true);
+        let mut pass = Pass { model, acc_q: &mut self.acc_q, acc_p: &mut self.acc_p, scratch: &mut self.scratch, exec };
+        let k1 = pass.stage(&input.at(t), y, y, a, half, true);
         small_stage(a, y, half, &k1);
-        let k2 = pass(model, &u_half, a, y, b, acc_q, acc_p, scratch, exec, half, false);
+        let k2 = pass.stage(&u_half, a, y, b, half, false);
         small_stage(b, y, half, &k2);
-        let k3 = pass(model, &u_half, b, y, a, acc_q, acc_p, scratch, exec, dt, false);
+        let k3 = pass.stage(&u_half, b, y, a, dt, false);
         small_stage(a, y, dt, &k3);
         let h6 = dt / 6.0;
         let hashes = &mut self.hashes;
-        let k4 = finish(model, &input.at(t + dt), a, y, acc_q, acc_p, scratch, exec, h6, hashes);
+        let k4 = pass.last(&input.at(t + dt), a, y, h6, hashes);
         hashes.fresh = hashes.on;
         small_final(y, [&k1, &k2, &k3, &k4], h6);
     }
@@ -227,100 +227,92 @@ fn small_stage(out: &mut State, y: &State, h: f64, k: &Small) {
     out.dissipated = y.dissipated + h * k.dissipated;
 }
 
-/// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`.
-#[allow(clippy::too_many_arguments)]
-fn pass(
-    model: &Model,
-    u: &Vec3,
-    input: &State,
-    y: &State,
-    next: &mut State,
-    acc_q: &mut Vectors,
-    acc_p: &mut Vectors,
-    scratch: &mut Scratch,
-    exec: &Exec,
-    h: f64,
-    first: bool,
-) -> Small {
-    let stage = model.prepare(u, input, scratch, exec);
-    let Scratch { unit, kinetic, .. } = scratch;
-    let unit: &[Vec3] = unit;
-    let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
-    let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
-    exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
-        let base = c * chunk;
-        model.for_blocks(&stage, input, base..base + nq.len(), unit, vector_unit, |start, block, len| {
-            let (i, j) = (base + start, start..start + len);
-            let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
-            let yp = yp.range(i..i + len);
-            let (nq, np, aq, ap) =
-                (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-            let dp = block.a();
-            for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
-                stage_update(vector_unit, n, a, y, d, h, first);
-            }
-            for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
-                stage_update(vector_unit, n, a, y, d, h, first);
-            }
-        })
-    });
-    model.small_derivative(input, &stage, kinetic)
+/// What every pass of [`Schedule::Stages`] over the agents borrows: the model, the agents'
+/// accumulators `k1 + 2 k2 + 2 k3` (q and p), the right-hand side's scratch and the workers.
+struct Pass<'a> {
+    model: &'a Model,
+    acc_q: &'a mut Vectors,
+    acc_p: &'a mut Vectors,
+    scratch: &'a mut Scratch,
+    exec: &'a Exec,
 }
 
-/// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place.
-#[allow(clippy::too_many_arguments)]
-fn finish(
-    model: &Model,
-    u: &Vec3,
-    input: &State,
-    y: &mut State,
-    acc_q: &mut Vectors,
-    acc_p: &mut Vectors,
-    scratch: &mut Scratch,
-    exec: &Exec,
-    h6: f64,
-    hashes: &mut ChunkHashes,
-) -> Small {
-    let stage = model.prepare(u, input, scratch, exec);
-    let Scratch { unit, kinetic, .. } = scratch;
-    let unit: &[Vec3] = unit;
-    let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
-    let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
-    let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
-    let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {
-        let base = c * chunk;
-        let kinetic = model.for_blocks(&stage, input, base..base + yq.len(), unit, vector_unit, |start, block, len| {
-            let (i, j) = (base + start, start..start + len);
-            let dq = input.p.slices().range(i..i + len);
-            let (yq, yp, aq, ap) =
-                (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-            let dp = block.a();
-            for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
-                final_update(vector_unit, y, a, d, h6);
-            }
-            for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
-                final_update(vector_unit, y, a, d, h6);
-            }
+impl Pass<'_> {
+    /// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`.
+    fn stage(&mut self, u: &Vec3, input: &State, y: &State, next: &mut State, h: f64, first: bool) -> Small {
+        let (model, exec) = (self.model, self.exec);
+        let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
+        let stage = model.prepare(u, input, scratch, exec);
+        let Scratch { directions, kinetic, .. } = scratch;
+        let directions: &[Vec3] = directions;
+        let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
+        let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
+        exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
+            let base = c * chunk;
+            model.for_blocks(&stage, input, base..base + nq.len(), directions, vector_unit, |start, block, len| {
+                let (i, j) = (base + start, start..start + len);
+                let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
+                let yp = yp.range(i..i + len);
+                let (nq, np, aq, ap) =
+                    (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                let dp = block.a();
+                for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
+                    stage_update(vector_unit, n, a, y, d, h, first);
+                }
+                for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
+                    stage_update(vector_unit, n, a, y, d, h, first);
+                }
+            })
         });
-        // The chunk is still in cache: hashing it now costs a fraction of a later pass.
-        let h = if hash { chunk_hash(vector_unit, yq.as_slices(), yp.as_slices()) } else { 0 };
-        (kinetic, h)
-    };
-    if hash {
-        exec.map_chunks(
-            chunk,
-            parts,
-            finals,
-            |c, parts: ((SlicesMut<'_>, SlicesMut<'_>), (SlicesMut<'_>, SlicesMut<'_>))| run(c, parts),
-        );
-        for ((k, h), (e, x)) in kinetic.iter_mut().zip(hashes.hashes.iter_mut()).zip(hashes.finals.iter()) {
-            *k = *e;
-            *h = *x;
-        }
-    } else {
-        exec.map_chunks(chunk, parts, kinetic, |c, parts| run(c, parts).0);
+        model.small_derivative(input, &stage, kinetic)
     }
-    model.small_derivative(input, &stage, kinetic)
+
+    /// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place.
+    fn last(&mut self, u: &Vec3, input: &State, y: &mut State, h6: f64, hashes: &mut ChunkHashes) -> Small {
+        let (model, exec) = (self.model, self.exec);
+        let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
+        let stage = model.prepare(u, input, scratch, exec);
+        let Scratch { directions, kinetic, .. } = scratch;
+        let directions: &[Vec3] = directions;
+        let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
+        let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
+        let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
+        let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {
+            let base = c * chunk;
+            let kinetic =
+                model.for_blocks(&stage, input, base..base + yq.len(), directions, vector_unit, |start, block, len| {
+                    let (i, j) = (base + start, start..start + len);
+                    let dq = input.p.slices().range(i..i + len);
+                    let (yq, yp, aq, ap) =
+                        (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                    let dp = block.a();
+                    for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
+                        final_update(vector_unit, y, a, d, h6);
+                    }
+                    for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
+                        final_update(vector_unit, y, a, d, h6);
+                    }
+                });
+            // The chunk is still in cache: hashing it now costs a fraction of a later pass.
+            let h = if hash { chunk_hash(vector_unit, yq.as_slices(), yp.as_slices()) } else { 0 };
+            (kinetic, h)
+        };
+        if hash {
+            exec.map_chunks(
+                chunk,
+                parts,
+                finals,
+                |c, parts: ((SlicesMut<'_>, SlicesMut<'_>), (SlicesMut<'_>, SlicesMut<'_>))| run(c, parts),
+            );
+            for ((k, h), (e, x)) in kinetic.iter_mut().zip(hashes.hashes.iter_mut()).zip(hashes.finals.iter()) {
+                *k = *e;
+                *h = *x;
+            }
+        } else {
+            exec.map_chunks(chunk, parts, kinetic, |c, parts| run(c, parts).0);
+        }
+        model.small_derivative(input, &stage, kinetic)
+    }
 }
 
 /// A chunk of the last pass: the state's q and p, the accumulators' q and p.

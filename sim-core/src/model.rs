@@ -193,11 +193,11 @@ pub struct Model {
     inv_n: f64,
 }
 
-/// Per-stage working memory of the right-hand side: unit positions for the flocking term and
+/// Per-stage working memory of the right-hand side: the directions `q/|q|` for the flocking term and
 /// the per-chunk partials of every reduction (see [`crate::parallel`]).
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Scratch {
-    pub(crate) unit: Vec<Vec3>,
+    pub(crate) directions: Vec<Vec3>,
     sums: Vec<Vec3>,
     pub(crate) kinetic: Vec<f64>,
 }
@@ -206,13 +206,13 @@ impl Scratch {
     /// Scratch for `n` agents in chunks of `chunk` (see [`Model::chunk`]).
     pub(crate) fn new(n: usize, chunk: usize) -> Self {
         let k = n_chunks(n, chunk);
-        Scratch { unit: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k] }
+        Scratch { directions: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k] }
     }
 }
 
 /// One RK4 stage's shared quantities (see [`Model::prepare`]).
 pub(crate) struct Stage {
-    f: Frame,
+    f: Shared,
     target_accel: Vec3,
     sphere: bool,
 }
@@ -304,7 +304,7 @@ pub(crate) struct Small {
 }
 
 /// The target-dependent quantities every agent of one stage uses.
-struct Frame {
+struct Shared {
     qg: Vec3,
     pg: Vec3,
     w: Vec3,
@@ -314,7 +314,7 @@ struct Frame {
     mean_p: Vec3,
     u: Vec3,
     /// The moving frame S of the stage (for the kinetic term `Sᵀ v`).
-    frame: [Vec3; 3],
+    moving_frame: [Vec3; 3],
 }
 
 fn finite(field: &'static str, value: f64) -> Result<f64, ParamsError> {
@@ -426,12 +426,12 @@ impl Model {
     fn derivative_into(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
         assert_eq!(scratch.kinetic.len(), n_chunks(self.n(), self.chunk()), "scratch of another shape");
         let stage = self.prepare(u, y, scratch, exec);
-        let Scratch { unit, kinetic, .. } = scratch;
-        let unit: &[Vec3] = unit;
+        let Scratch { directions, kinetic, .. } = scratch;
+        let directions: &[Vec3] = directions;
         let chunk = self.chunk();
         exec.map_chunks(chunk, (&mut dy.q, &mut dy.p), kinetic, |c, (mut dq, mut dp)| {
             let base = c * chunk;
-            self.for_blocks(&stage, y, base..base + dq.len(), unit, exec.checked_unit(), |start, block, len| {
+            self.for_blocks(&stage, y, base..base + dq.len(), directions, exec.checked_unit(), |start, block, len| {
                 for j in 0..len {
                     dq.set(start + j, y.p.get(base + start + j));
                     dp.set(start + j, block.get(j));
@@ -445,13 +445,13 @@ impl Model {
     }
 
     /// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means (computed
-    /// here, in chunks) and, for flocking, the unit positions (in `scratch`).
+    /// here, in chunks) and, for flocking, the directions `q/|q|` (in `scratch`).
     pub(crate) fn prepare(&self, u: &Vec3, y: &State, scratch: &mut Scratch, exec: &Exec) -> Stage {
         debug_assert_eq!(y.n(), self.spec.n);
         let mut stage = self.stage_frame(u, y);
         let s = &self.spec;
         let sphere = stage.sphere;
-        let Scratch { unit, sums, .. } = scratch;
+        let Scratch { directions, sums, .. } = scratch;
         if s.cooperation == Cooperation::MeanField {
             stage.set_mean_of_sum(self, chunked_sum(exec, self.chunk(), &y.q, sums));
         }
@@ -460,7 +460,7 @@ impl Model {
         }
         if s.psi != 0.0 && sphere {
             // O(N) against the O(N²) flocking sum it serves: serial is fine.
-            for (x, q) in unit.iter_mut().zip(y.q.iter()) {
+            for (x, q) in directions.iter_mut().zip(y.q.iter()) {
                 *x = q / dot(&q, &q).sqrt();
             }
         }
@@ -490,7 +490,7 @@ impl Model {
             (*u, Vec3::zeros(), Vec3::zeros())
         };
         let (mean, mean_p) = (Vec3::zeros(), Vec3::zeros());
-        Stage { f: Frame { qg, pg, w, w_dot, mean, mean_p, u: *u, frame: y.frame }, target_accel: ag, sphere }
+        Stage { f: Shared { qg, pg, w, w_dot, mean, mean_p, u: *u, moving_frame: y.frame }, target_accel: ag, sphere }
     }
 
     /// The accelerations of one block of agents at positions `q` and velocities `p` on a
@@ -522,16 +522,14 @@ impl Model {
 
     /// Computes the accelerations of the agents `range` of `y`, [`BLOCK`] at a time, hands each
     /// block to `visit(offset in range, block, length)`, and returns the kinetic sum over the
-    /// range: agent `j` of the range adds to lane `j mod 8`, and the lanes are combined pairwise.
-    /// A fixed order (so the bits depend neither on the threads nor on the vector unit) that
-    /// vectorises, where a single running sum would be a chain of dependent additions.
+    /// range, in the one summation order of [`KineticLanes`].
     #[inline(always)]
     pub(crate) fn for_blocks(
         &self,
         stage: &Stage,
         y: &State,
         range: Range<usize>,
-        unit: &[Vec3],
+        directions: &[Vec3],
         vector_unit: CheckedUnit,
         mut visit: impl FnMut(usize, &Block, usize),
     ) -> f64 {
@@ -547,7 +545,7 @@ impl Model {
             } else {
                 block.len = len;
                 for (j, i) in (start..end).enumerate() {
-                    let (a, e) = self.agent(i, y, stage, unit);
+                    let (a, e) = self.agent(i, y, stage, directions);
                     block.set(j, a, e);
                 }
             }
@@ -559,9 +557,9 @@ impl Model {
 
     /// The acceleration of agent `i` and its contribution to `2N E_k`.
     #[inline(always)]
-    pub(crate) fn agent(&self, i: usize, y: &State, stage: &Stage, unit: &[Vec3]) -> (Vec3, f64) {
+    pub(crate) fn agent(&self, i: usize, y: &State, stage: &Stage, directions: &[Vec3]) -> (Vec3, f64) {
         if stage.sphere {
-            self.sphere_agent(i, y, &stage.f, unit)
+            self.sphere_agent(i, y, &stage.f, directions)
         } else {
             self.flat_agent(i, y, &stage.f)
         }
@@ -589,14 +587,14 @@ impl Model {
 
     /// The acceleration of agent `i` on the sphere and its `|v_i|²` in the moving frame.
     #[inline(always)]
-    fn sphere_agent(&self, i: usize, y: &State, f: &Frame, unit: &[Vec3]) -> (Vec3, f64) {
+    fn sphere_agent(&self, i: usize, y: &State, f: &Shared, directions: &[Vec3]) -> (Vec3, f64) {
         let s = &self.spec;
         let (q, p) = (y.q.get(i), y.p.get(i));
         let cooperation = match s.cooperation {
             Cooperation::MeanField => mean_field_sphere(&q, f),
             Cooperation::Pairwise(kernel) => self.pairwise_sphere(kernel, i, &y.q),
         };
-        let flocking = (s.psi != 0.0).then(|| flocking_sphere(i, unit, &y.p) * (s.psi * self.inv_n));
+        let flocking = (s.psi != 0.0).then(|| flocking_sphere(i, directions, &y.p) * (s.psi * self.inv_n));
         self.sphere_terms(s.law, (s.k0 != 0.0).then_some(s.k0), &q, &p, f, cooperation, flocking)
     }
 
@@ -611,7 +609,7 @@ impl Model {
         k0: Option<f64>,
         q: &Vec3,
         p: &Vec3,
-        f: &Frame,
+        f: &Shared,
         cooperation: Vec3,
         flocking: Option<Vec3>,
     ) -> (Vec3, f64) {
@@ -636,13 +634,13 @@ impl Model {
         if let Some(k0) = k0 {
             a -= (q - q / qq.sqrt()) * k0;
         }
-        let v = frame_transpose_mul(&f.frame, &(p - cross(&f.w, &q)));
+        let v = frame_transpose_mul(&f.moving_frame, &(p - cross(&f.w, &q)));
         (a, dot(&v, &v))
     }
 
     /// The acceleration of agent `i` on the flat model and its `|p_i - p_γ|²`.
     #[inline(always)]
-    fn flat_agent(&self, i: usize, y: &State, f: &Frame) -> (Vec3, f64) {
+    fn flat_agent(&self, i: usize, y: &State, f: &Shared) -> (Vec3, f64) {
         let s = &self.spec;
         let (q, p) = (y.q.get(i), y.p.get(i));
         let mut a = match s.cooperation {
@@ -726,7 +724,7 @@ const PAIR_BLOCK: usize = 64;
 
 /// The mean-field cooperation `σ(|q|² q̄ - <q, q̄> q)` (`f.mean` holds `σ q̄`).
 #[inline(always)]
-fn mean_field_sphere(q: &Vec3, f: &Frame) -> Vec3 {
+fn mean_field_sphere(q: &Vec3, f: &Shared) -> Vec3 {
     f.mean * dot(q, q) - q * dot(q, &f.mean)
 }
 
@@ -742,7 +740,7 @@ fn frame_transpose_mul(s: &[Vec3; 3], x: &Vec3) -> Vec3 {
 #[inline(always)]
 fn local_sphere_block<const LAW: u8, const K0: bool>(
     model: &Model,
-    f: &Frame,
+    f: &Shared,
     q: Slices<'_>,
     p: Slices<'_>,
     out: &mut Block,
@@ -765,7 +763,7 @@ fn local_sphere_block<const LAW: u8, const K0: bool>(
 
 multiversion!(fn local_sphere<const LAW: u8, const K0: bool>(
     model: &Model,
-    f: &Frame,
+    f: &Shared,
     q: Slices<'_>,
     p: Slices<'_>,
     out: &mut Block,
@@ -777,7 +775,7 @@ fn u1(w: &Vec3, w_dot: &Vec3, q: &Vec3, p: &Vec3) -> Vec3 {
     cross(q, p) * (2.0 * dot(w, q)) + cross(w_dot, q)
 }
 
-/// `Σ_{j≠i} (R_{x_j→x_i}(p_j) - p_i)` on unit positions `x`.
+/// `Σ_{j≠i} (R_{x_j→x_i}(p_j) - p_i)` on the directions `x = q/|q|`.
 fn flocking_sphere(i: usize, x: &[Vec3], p: &Vectors) -> Vec3 {
     let (xi, pi) = (x[i], p.get(i));
     let mut acc = Vec3::zeros();
