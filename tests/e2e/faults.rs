@@ -99,6 +99,29 @@ impl Drop for Session {
     }
 }
 
+/// Whether this test's process group is orphaned (started under `setsid` or by a parent that
+/// left, as some CI runners do): the kernel then discards SIGTSTP instead of stopping the process,
+/// so only SIGSTOP can show the stop; SIGTSTP must still not end it.
+fn orphaned_process_group() -> bool {
+    let stat = |pid: &str| std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name: state ppid pgrp session …
+    let fields = |text: String| -> Vec<String> {
+        text.rsplit_once(") ").map(|(_, rest)| rest.split(' ').map(String::from).collect()).unwrap_or_default()
+    };
+    let me = fields(stat("self"));
+    let (Some(pgrp), Some(session)) = (me.get(2).cloned(), me.get(3).cloned()) else { return true };
+    // Orphaned unless some member of the group has a parent in another group of the session.
+    let Ok(procs) = std::fs::read_dir("/proc") else { return true };
+    !procs.flatten().any(|e| {
+        let f = fields(stat(&e.file_name().to_string_lossy()));
+        if f.get(2) != Some(&pgrp) {
+            return false;
+        }
+        let parent = f.get(1).map(|p| fields(stat(p))).unwrap_or_default();
+        parent.get(2).is_some_and(|g| *g != pgrp) && parent.get(3) == Some(&session)
+    })
+}
+
 #[test]
 fn stop_and_continue_or_a_stray_signal_never_end_a_process() {
     let mut s = Session::start("jobcontrol", &["--deadline-ms", "20000"]);
@@ -113,7 +136,9 @@ fn stop_and_continue_or_a_stray_signal_never_end_a_process() {
         // then kill -STOP / -CONT, then signals that only interrupt a wait.
         for stop in [SIGTSTP, SIGSTOP] {
             child.signal(stop);
-            child.wait_state('T', WATCHDOG);
+            if stop == SIGSTOP || !orphaned_process_group() {
+                child.wait_state('T', WATCHDOG);
+            }
             std::thread::sleep(Duration::from_millis(300));
             child.signal(SIGCONT);
         }
