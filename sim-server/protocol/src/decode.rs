@@ -237,30 +237,21 @@ impl TargetCommand {
 impl Command {
     /// The ack of this command with `status` at `step`.
     pub fn ack(&self, status: AckStatus, step: u64) -> crate::CommandAck {
-        crate::CommandAck {
-            client_id: self.client_id,
-            seq: self.seq,
-            apply_at_step: self.apply_at_step,
-            step,
-            send_ns: self.send_ns,
-            status: status as u32,
-            _pad: 0,
-        }
+        crate::CommandAck::new(self.client_id, self.seq, self.apply_at_step, self.send_ns, status, step)
     }
 }
 
 impl TargetCommand {
     /// The ack of this (undecodable) command with `status` at `step`.
     pub fn ack(&self, status: AckStatus, step: u64) -> crate::CommandAck {
-        crate::CommandAck {
-            client_id: self.client_id,
-            seq: self.seq,
-            apply_at_step: self.apply_at_step,
-            step,
-            send_ns: self.send_ns,
-            status: status as u32,
-            _pad: 0,
-        }
+        crate::CommandAck::new(self.client_id, self.seq, self.apply_at_step, self.send_ns, status, step)
+    }
+}
+
+impl crate::CommandAck {
+    /// An ack: of a command (its client, seq, step and send time), or a notice (`seq` 0).
+    pub fn new(client_id: u64, seq: u64, apply_at_step: u64, send_ns: u64, status: AckStatus, step: u64) -> Self {
+        crate::CommandAck { client_id, seq, apply_at_step, step, send_ns, status: status as u32, _pad: 0 }
     }
 }
 

@@ -396,15 +396,7 @@ impl Machine {
                     c.lockstep = None;
                 }
                 // Tell the client, so that it reports its eviction rather than a silent server.
-                let notice = sim_protocol::CommandAck {
-                    client_id: id,
-                    seq: 0,
-                    apply_at_step: k,
-                    step: k,
-                    send_ns: 0,
-                    status: AckStatus::Evicted as u32,
-                    _pad: 0,
-                };
+                let notice = sim_protocol::CommandAck::new(id, 0, k, 0, AckStatus::Evicted, k);
                 self.effects.push(Effect::Ack(notice));
                 self.note(format!("evicted lockstep client {id}"));
                 if self.clients.participants().next().is_none() {
