@@ -747,7 +747,9 @@ fn local_sphere_block<const LAW: u8, const K0: bool>(
 ) {
     let n = q.len();
     out.len = n;
-    let p = p.range(0..n);
+    // Both slices cut to n: with equal known lengths the loop is vectorised whole, without a
+    // scalar tail for the bounds of q.y and q.z (measured: 16–45 % of the kernel, 1 thread).
+    let (q, p) = (q.range(0..n), p.range(0..n));
     let (ax, ay, az, e) = (&mut out.ax[..n], &mut out.ay[..n], &mut out.az[..n], &mut out.e[..n]);
     let law = ControlLaw::from_code(LAW);
     let k0 = if K0 { Some(model.spec.k0) } else { None };
