@@ -36,14 +36,14 @@ struct Controller {
 
 impl Controller {
     fn input(&self, state: &State, goal: Vec3) -> Vec3 {
-        let (q, p) = (state.target.q, state.target.p);
+        let (q, p) = (state.target().q, state.target().p);
         (goal - q) * self.k_p - p * self.k_d
     }
 }
 
 /// The estimator: where the agents think the target is (their centroid, on the sphere).
 fn estimate(state: &State) -> Vec3 {
-    let sum = state.q.iter().fold(Vec3::zeros(), |acc, q| acc + q);
+    let sum = state.q().iter().fold(Vec3::zeros(), |acc, q| acc + q);
     sum / dot(&sum, &sum).sqrt()
 }
 
@@ -76,8 +76,8 @@ fn run(steps: u64, report: u64, print: bool) -> Result<u64, Box<dyn std::error::
             println!(
                 "{:>6.1} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>12.6} {:>18}",
                 world.time(),
-                (goal - state.target.q).norm(),
-                (estimate(state) - state.target.q).norm(),
+                (goal - state.target().q).norm(),
+                (estimate(state) - state.target().q).norm(),
                 m.d,
                 m.d_p,
                 m.energy,

@@ -15,20 +15,25 @@ pub struct Body {
 }
 
 /// Everything RK4 integrates. The same type holds a derivative `dy` in the integrator's buffers.
+///
+/// Its fields are read through accessors and written only by validated constructors
+/// ([`State::new`], [`State::from_parts`]) and by the integrator, so a `State` a user holds has
+/// one velocity per position and finite values. To change one, take its [`State::to_parts`],
+/// edit them and build it again.
 #[derive(Debug, Clone, PartialEq)]
 pub struct State {
     /// The target (γ-agent).
-    pub target: Body,
+    pub(crate) target: Body,
     /// Agent positions q_i.
-    pub q: Vectors,
+    pub(crate) q: Vectors,
     /// Agent velocities p_i.
-    pub p: Vectors,
+    pub(crate) p: Vectors,
     /// The columns of the moving frame S (`S' = W S`, `S(0) = I`); a diagnostic only.
-    pub frame: [Vec3; 3],
+    pub(crate) frame: [Vec3; 3],
     /// `∫ 2 c_p E_k dt`, the energy dissipated by velocity alignment; a diagnostic only.
-    pub dissipated: f64,
+    pub(crate) dissipated: f64,
     /// The target's position in the moving frame, `x_γ = q_γ(0)`. Not integrated.
-    pub anchor: Vec3,
+    pub(crate) anchor: Vec3,
 }
 
 /// Every part of a [`State`], for [`State::from_parts`]: a state saved or received whole (a save
@@ -157,8 +162,51 @@ impl State {
         Ok(())
     }
 
-    /// A zeroed buffer of the same shape (for derivatives and RK4 stages).
-    pub fn zeros_like(n: usize) -> Self {
+    /// The target (γ-agent).
+    pub fn target(&self) -> &Body {
+        &self.target
+    }
+
+    /// The agents' positions q_i.
+    pub fn q(&self) -> &Vectors {
+        &self.q
+    }
+
+    /// The agents' velocities p_i.
+    pub fn p(&self) -> &Vectors {
+        &self.p
+    }
+
+    /// The columns of the moving frame S (`S' = W S`, `S(0) = I`), integrated as a diagnostic.
+    pub fn frame(&self) -> &[Vec3; 3] {
+        &self.frame
+    }
+
+    /// `∫ 2 c_p E_k dt`, the energy dissipated by velocity alignment so far (a diagnostic).
+    pub fn dissipated(&self) -> f64 {
+        self.dissipated
+    }
+
+    /// The target's position in the moving frame, `x_γ = q_γ(0)`.
+    pub fn anchor(&self) -> Vec3 {
+        self.anchor
+    }
+
+    /// Every part, copied out (for a save file, or to build an edited state with
+    /// [`State::from_parts`]).
+    pub fn to_parts(&self) -> StateParts {
+        StateParts {
+            target: self.target,
+            q: self.q.iter().collect(),
+            p: self.p.iter().collect(),
+            frame: self.frame,
+            dissipated: self.dissipated,
+            anchor: self.anchor,
+        }
+    }
+
+    /// A zeroed buffer of `n` agents (for derivatives and RK4 stages).
+    pub(crate) fn zeros_like(n: usize) -> Self {
         State {
             target: Body::default(),
             q: Vectors::zeros(n),
@@ -181,7 +229,7 @@ impl State {
     }
 
     /// Projects the target and every agent back onto the sphere (the integrator's option).
-    pub fn project(&mut self) {
+    pub(crate) fn project(&mut self) {
         project_pair(&mut self.target.q, &mut self.target.p);
         for i in 0..self.n() {
             let (mut q, mut p) = (self.q.get(i), self.p.get(i));

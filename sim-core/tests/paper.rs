@@ -114,14 +114,14 @@ fn rk4_is_fourth_order_on_a_great_circle() {
             "paper-complete-exact",
             &["target_law=constant", "u=[0.0, 0.0, 0.0]", &format!("dt={dt:?}"), "until=10.0", "every=10.0"],
         );
-        let q0 = sc.initial.target.q;
-        let p0 = sc.initial.target.p;
+        let q0 = sc.initial.target().q;
+        let p0 = sc.initial.target().p;
         let mut world = sc.world().unwrap();
         world.step_n(sc.until_step);
         let w = p0.norm();
         let t = world.time();
         let exact = q0 * cos(w * t) + p0 * (sin(w * t) / w);
-        (world.state().target.q - exact).norm()
+        (world.state().target().q - exact).norm()
     };
     let errors: Vec<f64> = [0.1, 0.05, 0.025].iter().map(|&dt| error(dt)).collect();
     for pair in errors.windows(2) {
@@ -135,12 +135,12 @@ fn rk4_is_fourth_order_on_a_great_circle() {
 fn rk4_is_fourth_order_on_the_flat_target() {
     let error = |dt: f64| {
         let sc = scenario("flat-complete", &[&format!("dt={dt:?}"), "until=10.0", "every=10.0"]);
-        let (q0, p0) = (sc.initial.target.q, sc.initial.target.p);
+        let (q0, p0) = (sc.initial.target().q, sc.initial.target().p);
         let mut world = sc.world().unwrap();
         world.step_n(sc.until_step);
         let (t, a) = (world.time(), 0.5);
         let exact = q0 + p0 * t + Vec3::new(1.0 - cos(t), t - sin(t), t * t / 2.0) * a;
-        (world.state().target.q - exact).norm()
+        (world.state().target().q - exact).norm()
     };
     let errors: Vec<f64> = [0.2, 0.1, 0.05].iter().map(|&dt| error(dt)).collect();
     for pair in errors.windows(2) {
@@ -162,15 +162,15 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
         let model = Model::new(spec).unwrap();
         let u = Vec3::new(0.5, 0.0, 0.5);
         let dy = model.derivative(&u, &sc.initial);
-        (dy.p, dy.target.p)
+        (dy.p().clone(), dy.target().p)
     };
     let (none, _) = accel("none");
     let (paper, _) = accel("paper");
     let (exact, _) = accel("exact");
     let y = &sc.initial;
-    let w = cross(&y.target.q, &y.target.p);
+    let w = cross(&y.target().q, &y.target().p);
     for i in 0..y.n() {
-        let q = y.q.get(i);
+        let q = y.q().get(i);
         let u_paper = paper.get(i) - none.get(i);
         let u_exact = exact.get(i) - none.get(i);
         assert!(dot(&u_paper, &q).abs() < 1e-12, "paper law not tangent at agent {i}");
@@ -202,7 +202,7 @@ fn constant_kernel_and_cucker_smale_with_beta_zero_give_identical_bits() {
     assert_ne!(constant, cs_half, "β must matter");
     // The mean field is the same model summed differently: close, not identical.
     let mean_field = run(&[]);
-    let gap = constant.q.iter().zip(&mean_field.q).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    let gap = constant.q().iter().zip(mean_field.q()).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
     assert!(gap < 1e-10, "mean field and pairwise constant kernel differ by {gap}");
 }
 
@@ -224,7 +224,7 @@ fn a_run_split_in_two_halves_through_a_records_equals_the_run_in_one_piece() {
     assert_eq!(second.state_hash(), first.state_hash(), "the CSV must round-trip the bits");
     second.step_n(1500);
     assert_eq!(second.state_hash(), whole.state_hash());
-    assert_eq!(second.state().q, whole.state().q);
+    assert_eq!(second.state().q(), whole.state().q());
 }
 
 #[test]
@@ -251,9 +251,9 @@ fn projection_keeps_bodies_on_the_sphere() {
 #[test]
 fn raw_initial_data_are_taken_verbatim_and_projected_data_are_admissible() {
     let raw = scenario("paper-complete-exact", &["initial=raw"]);
-    assert_eq!(raw.initial.target.q, Vec3::new(-0.6451, 0.6605, -0.3840));
+    assert_eq!(raw.initial.target().q, Vec3::new(-0.6451, 0.6605, -0.3840));
     let projected = scenario("paper-complete-exact", &[]);
-    for (q, p) in projected.initial.q.iter().zip(&projected.initial.p) {
+    for (q, p) in projected.initial.q().iter().zip(projected.initial.p()) {
         assert!((q.norm() - 1.0).abs() < 1e-15 && dot(&q, &p).abs() < 1e-15);
     }
 }
@@ -264,9 +264,9 @@ fn random_initial_data_are_admissible_and_seeded() {
     let b = scenario("large-random", &["random.n=500"]);
     let c = scenario("large-random", &["random.n=500", "random.seed=7"]);
     assert_eq!(a.initial, b.initial);
-    assert_ne!(a.initial.q, c.initial.q);
+    assert_ne!(a.initial.q(), c.initial.q());
     assert_eq!(a.initial.n(), 500);
-    for (q, p) in a.initial.q.iter().zip(&a.initial.p) {
+    for (q, p) in a.initial.q().iter().zip(a.initial.p()) {
         assert!((q.norm() - 1.0).abs() < 1e-14 && dot(&q, &p).abs() < 1e-14);
     }
 }

@@ -1,7 +1,7 @@
 //! Parallel code gives the same bits as serial code, and every vector unit the same bits as the
 //! baseline, on every path.
 
-use sim_core::{scenario, Scenario, Schedule, VectorUnit};
+use sim_core::{scenario, InitialMode, Scenario, Schedule, State, StateParts, VectorUnit};
 
 fn run(overrides: &[&str], threads: usize, steps: u64) -> (u64, sim_core::State) {
     run_on(overrides, threads, None, steps)
@@ -133,8 +133,9 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
         }
         // A restored state is hashed afresh, not from the last step's chunks.
         let state = world.state().clone();
-        let mut moved = state.clone();
-        moved.q.set(0, moved.q.get(0) * 2.0);
+        let mut parts = state.to_parts();
+        parts.q[0] *= 2.0;
+        let moved = State::from_parts(parts, InitialMode::Raw).unwrap();
         world.restore(moved.clone(), 7, sim_core::Vec3::zeros()).unwrap();
         assert_eq!(world.state_hash(), sim_core::diagnostics::state_hash(&moved), "{overrides:?}: restored");
     }
@@ -142,18 +143,19 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
 
 #[test]
 fn the_state_hash_sees_a_single_bit() {
-    let (h, mut state) = run(&["random.n=3000"], 2, 1);
+    let (h, state) = run(&["random.n=3000"], 2, 1);
     // `h` came from a world on 2 threads; the serial hash agrees.
     assert_eq!(sim_core::diagnostics::state_hash(&state), h);
+    let hash_of =
+        |parts: StateParts| sim_core::diagnostics::state_hash(&State::from_parts(parts, InitialMode::Raw).unwrap());
+    assert_eq!(hash_of(state.to_parts()), h, "to_parts and from_parts keep every bit");
     for i in [0, 1023, 1024, 2999] {
-        let saved = state.p.get(i);
-        let mut flipped = saved;
-        flipped.y = f64::from_bits(saved.y.to_bits() ^ 1);
-        state.p.set(i, flipped);
-        assert_ne!(sim_core::diagnostics::state_hash(&state), h, "a flipped bit of agent {i}");
-        state.p.set(i, saved);
+        let mut parts = state.to_parts();
+        parts.p[i].y = f64::from_bits(parts.p[i].y.to_bits() ^ 1);
+        assert_ne!(hash_of(parts), h, "a flipped bit of agent {i}");
     }
     // Swapping two agents is a different state too.
-    state.q.swap(5, 2000);
-    assert_ne!(sim_core::diagnostics::state_hash(&state), h);
+    let mut parts = state.to_parts();
+    parts.q.swap(5, 2000);
+    assert_ne!(hash_of(parts), h);
 }

@@ -47,17 +47,17 @@ pub fn save(world: &World, path: &Path) -> Result<()> {
         }
     };
     put(&world.held_input());
-    put(&s.target.q);
-    put(&s.target.p);
-    for (q, p) in s.q.iter().zip(s.p.iter()) {
+    put(&s.target().q);
+    put(&s.target().p);
+    for (q, p) in s.q().iter().zip(s.p().iter()) {
         put(&q);
         put(&p);
     }
-    for c in &s.frame {
+    for c in s.frame() {
         put(c);
     }
-    put(&Vec3::new(s.dissipated, 0.0, 0.0));
-    put(&s.anchor);
+    put(&Vec3::new(s.dissipated(), 0.0, 0.0));
+    put(&s.anchor());
     let tmp = path.with_extension("partial");
     std::fs::write(&tmp, &buf).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot move the save file into {}", path.display()))

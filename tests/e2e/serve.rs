@@ -105,10 +105,10 @@ fn snapshots_match_a_headless_run_bit_for_bit() {
     world.step_n(500);
     assert_eq!(snap.header.state_hash, world.state_hash());
     assert_eq!(snap.header.t, world.time());
-    assert_eq!(Vec3::from(snap.header.target_q), world.state().target.q);
+    assert_eq!(Vec3::from(snap.header.target_q), world.state().target().q);
     for (i, a) in snap.agents.iter().enumerate() {
-        assert_eq!(Vec3::from(a.q), world.state().q.get(i), "agent {i} q");
-        assert_eq!(Vec3::from(a.p), world.state().p.get(i), "agent {i} p");
+        assert_eq!(Vec3::from(a.q), world.state().q().get(i), "agent {i} q");
+        assert_eq!(Vec3::from(a.p), world.state().p().get(i), "agent {i} p");
     }
     assert!(snap.header.publish_ns > 0 && snap.received_ns >= snap.header.publish_ns);
 }

@@ -500,7 +500,7 @@ impl Machine {
         let st = self.world.state();
         let u = self.world.held_input();
         let u = if self.settings.external { u } else { self.sc.model.spec().target_law.input(self.world.time(), &u) };
-        let col = |i: usize| -> [f64; 3] { st.frame[i].into() };
+        let col = |i: usize| -> [f64; 3] { st.frame()[i].into() };
         let (c0, c1, c2) = (col(0), col(1), col(2));
         SnapshotHeader {
             schema: sim_protocol::SCHEMA_VERSION,
@@ -512,13 +512,13 @@ impl Machine {
             state_hash: hash,
             publish_ns: 0,
             epoch: self.epoch,
-            target_q: st.target.q.into(),
-            target_p: st.target.p.into(),
+            target_q: st.target().q.into(),
+            target_p: st.target().p.into(),
             u: u.into(),
             last_applied: self.last_applied,
             frame: [c0[0], c0[1], c0[2], c1[0], c1[1], c1[2], c2[0], c2[1], c2[2]],
-            anchor: st.anchor.into(),
-            dissipated: st.dissipated,
+            anchor: st.anchor().into(),
+            dissipated: st.dissipated(),
         }
     }
 
