@@ -9,7 +9,7 @@
 //!   alignment `c_p` through the operator P, flocking ψ through Rodrigues' R, feedback `k0`, and the
 //!   [`ControlLaw`]s `none`, `paper` and `exact`).
 //! - [`State`] holds the target and the agents (by component: [`Vectors`]) and the moving frame of Section 5.1; the RK4
-//!   stage buffers live apart, in the [`World`]'s integrator ([`integrator`]).
+//!   stage buffers live apart, in the [`World`]'s integrator (one of two [`Schedule`]s).
 //! - [`World`] is a run: `t = step · dt` from an integer step counter; [`World::step`] cannot fail.
 //! - [`Scenario`] turns a TOML scenario plus `--set` overrides into a world, [`scenario::BUILTIN`]
 //!   holds the paper's Section 6.
@@ -33,20 +33,19 @@ pub mod diagnostics;
 pub mod geometry;
 pub mod golden;
 pub mod init;
-pub mod integrator;
+mod integration;
 pub mod model;
 mod parallel;
 pub mod records;
 pub mod scenario;
 pub mod simd;
 pub mod state;
-mod streaming;
 pub mod vectors;
 pub mod world;
 
 pub use diagnostics::{fit_decay_rate, DecayFit, Metrics, Prediction};
 pub use geometry::Vec3;
-pub use integrator::Schedule;
+pub use integration::{Schedule, UnknownSchedule, STREAMING_FROM};
 pub use model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
 pub use parallel::ExecError;
 pub use scenario::{Scenario, ScenarioError};

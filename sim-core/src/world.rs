@@ -1,7 +1,7 @@
 //! A run: validated model, state, integer step counter and the RK4 buffers.
 
 use crate::geometry::Vec3;
-use crate::integrator::{Input, Rk4, Schedule};
+use crate::integration::{Input, Rk4, Schedule};
 use crate::model::{Geometry, Model, TargetLaw};
 use crate::parallel::Exec;
 use crate::simd::{VectorUnit, VectorUnitError};

@@ -1,5 +1,23 @@
 //! The core's invariants as absences (ARCHITECTURE.md): no IO, no clock, no FMA, no hash maps.
 
+/// Every `.rs` file under `sim-core/src`, modules in folders included.
+fn source_files() -> Vec<std::path::PathBuf> {
+    let mut dirs = vec![std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src")];
+    let mut files = Vec::new();
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                dirs.push(path);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
 #[test]
 fn sim_core_source_uses_no_banned_operations() {
     let banned = [
@@ -17,11 +35,9 @@ fn sim_core_source_uses_no_banned_operations() {
         ("clap", "sim-core is not a command-line program"),
         ("static mut", "sim-core has no global state"),
     ];
-    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut found = Vec::new();
     let mut files = 0;
-    for entry in std::fs::read_dir(&src).unwrap() {
-        let path = entry.unwrap().path();
+    for path in source_files() {
         let text = std::fs::read_to_string(&path).unwrap();
         files += 1;
         for (line_no, line) in text.lines().enumerate() {
@@ -55,10 +71,8 @@ fn transcendental_functions_come_from_det_math_only() {
     ];
     let mut needles: Vec<String> = functions.iter().flat_map(|f| [format!(".{f}("), format!("::{f}(")]).collect();
     needles.push("mul_add".into());
-    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let (mut found, mut files, mut routed) = (Vec::new(), 0, false);
-    for entry in std::fs::read_dir(&src).unwrap() {
-        let path = entry.unwrap().path();
+    for path in source_files() {
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
         let text = std::fs::read_to_string(&path).unwrap();
         files += 1;

@@ -95,7 +95,7 @@ fn the_streaming_schedule_gives_the_bits_of_the_stage_passes() {
         let o = [format!("random.n={n}")];
         Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap().world().unwrap()
     };
-    assert_eq!(world(sim_core::integrator::STREAMING_FROM).schedule(), Schedule::Streaming);
+    assert_eq!(world(sim_core::STREAMING_FROM).schedule(), Schedule::Streaming);
     assert_eq!(world(1000).schedule(), Schedule::Stages);
 }
 

@@ -7,18 +7,57 @@
 //! evaluation of the right-hand side per agent (pass 1), `q̄_4` two (pass 2); the last pass runs
 //! all four stages of a block of agents in L1 and writes `y`. That is 7 evaluations instead of
 //! 4, but the agents' data cross memory 5 times (4 reads and 1 write of `y`) instead of about 23
-//! (stage buffers, accumulators and the means' passes, see [`crate::integrator`]).
+//! (stage buffers, accumulators and the means' passes, see [`super::stages`]).
 //!
 //! Every value is computed by the same expression, and every sum in the same order, as in the
-//! stage passes of [`crate::Rk4`], so the bits are the same (`sim-core/tests/threads.rs`).
+//! stage passes of [`super::stages`], so the bits are the same (`sim-core/tests/threads.rs`).
 
+use super::blocks::{combine_chunk_sums, combine_kinetic, Block, KineticLanes, OrderedSum, BLOCK};
+use super::updates::{final_update, small_final, small_stage, stage_update};
+use super::{Input, Rk4};
 use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
-use crate::integrator::{final_update, stage_update};
-use crate::model::{combine_chunk_sums, Block, KineticLanes, Model, Small, Stage, BLOCK};
+use crate::model::{Model, Small, Stage};
 use crate::parallel::{n_chunks, Exec};
+use crate::simd::CheckedUnit;
 use crate::state::State;
 use crate::vectors::Slices;
+
+impl Rk4 {
+    /// [`Schedule::Streaming`]: the stages' non-agent variables first (they do not depend on
+    /// the agents), then the agents in [`step`].
+    pub(super) fn step_streaming(
+        &mut self,
+        model: &Model,
+        input: Input<'_>,
+        t: f64,
+        dt: f64,
+        y: &mut State,
+        exec: &Exec,
+    ) {
+        let half = 0.5 * dt;
+        let u_half = input.at(t + half);
+        let [a, b] = &mut self.stage;
+        let s1 = model.stage_frame(&input.at(t), y);
+        let k1 = model.small_derivative(y, &s1, 0.0);
+        small_stage(a, y, half, &k1);
+        let s2 = model.stage_frame(&u_half, a);
+        let k2 = model.small_derivative(a, &s2, 0.0);
+        small_stage(b, y, half, &k2);
+        let s3 = model.stage_frame(&u_half, b);
+        let k3 = model.small_derivative(b, &s3, 0.0);
+        small_stage(a, y, dt, &k3);
+        let s4 = model.stage_frame(&input.at(t + dt), a);
+        let k4 = model.small_derivative(a, &s4, 0.0);
+        let mut stages = FourStages { stage: [s1, s2, s3, s4], small: [k1, k2, k3, k4] };
+        let partials = self.streaming.as_mut().expect("the streaming schedule has its partials");
+        let hashes = self.hashes.on.then_some(&mut self.hashes.hashes[..]);
+        step(model, &mut stages, dt, y, partials, exec, hashes);
+        self.hashes.fresh = self.hashes.on;
+        let [k1, k2, k3, k4] = &stages.small;
+        small_final(y, [k1, k2, k3, k4], dt / 6.0);
+    }
+}
 
 /// The per-chunk partials of the streaming step.
 #[derive(Debug, Clone, Default)]
@@ -48,7 +87,7 @@ struct Local {
 
 /// The stages' shared quantities and derivatives of the non-agent variables (target, frame),
 /// which do not depend on the agents; each stage's mean is set once its pass has summed it.
-pub(crate) struct Stages {
+pub(crate) struct FourStages {
     pub(crate) stage: [Stage; 4],
     pub(crate) small: [Small; 4],
 }
@@ -57,7 +96,7 @@ pub(crate) struct Stages {
 /// without their means; writes the state hash's chunk hashes into `hashes` if given.
 pub(crate) fn step(
     model: &Model,
-    stages: &mut Stages,
+    stages: &mut FourStages,
     dt: f64,
     y: &mut State,
     partials: &mut Partials,
@@ -73,17 +112,12 @@ pub(crate) fn step(
     // Pass 0: q̄_1 = mean(q), q̄_2 = mean(q + p h/2).
     exec.map_ranges(chunk, n, &mut partials.sums, |range| {
         let (q, p) = (yq.range(range.clone()), yp.range(range));
-        let mut sums = [Vec3::zeros(); 2];
-        for (c, (q, p)) in [(q.x, p.x), (q.y, p.y), (q.z, p.z)].into_iter().enumerate() {
-            let (mut s1, mut s2) = (0.0, 0.0);
-            for j in 0..q.len() {
-                s1 += q[j];
-                s2 += q[j] + p[j] * half;
-            }
-            sums[0][c] = s1;
-            sums[1][c] = s2;
+        let (mut s1, mut s2) = (OrderedSum::default(), OrderedSum::default());
+        for (c, (q, p)) in q.components().into_iter().zip(p.components()).enumerate() {
+            s1.add(c, q.iter().copied());
+            s2.add(c, q.iter().zip(p).map(|(q, p)| q + p * half));
         }
-        sums
+        [s1.total(), s2.total()]
     });
     for s in 0..2 {
         let sum = combine_chunk_sums(partials.sums.iter().map(|x| &x[s]));
@@ -94,21 +128,19 @@ pub(crate) fn step(
     let s1 = &stages.stage[0];
     exec.map_ranges(chunk, n, &mut partials.sum, |range| {
         let mut block = Block::new();
-        let mut sum = [0.0; 3];
+        let mut sum = OrderedSum::default();
         for start in range.clone().step_by(BLOCK) {
             let block_range = start..(start + BLOCK).min(range.end);
             let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
-            model.local_block(s1, q, p, unit, &mut block);
+            model.local_block(s1, q, p, unit, block.fill(q.len()));
             for (c, (q, (p, a))) in
                 q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
             {
-                for j in 0..q.len() {
-                    let p2 = p[j] + a[j] * half;
-                    sum[c] += q[j] + p2 * half;
-                }
+                // q + p_2 h/2 with p_2 = p + a_1 h/2.
+                sum.add(c, (0..q.len()).map(|j| q[j] + (p[j] + a[j] * half) * half));
             }
         }
-        Vec3::from(sum)
+        sum.total()
     });
     stages.stage[2].set_mean_of_sum(model, combine_chunk_sums(&partials.sum));
 
@@ -116,24 +148,22 @@ pub(crate) fn step(
     let [s1, s2, ..] = &stages.stage;
     exec.map_ranges(chunk, n, &mut partials.sum, |range| {
         let (mut block, mut local) = (Block::new(), Local::new());
-        let mut sum = [0.0; 3];
+        let mut sum = OrderedSum::default();
         for start in range.clone().step_by(BLOCK) {
             let block_range = start..(start + BLOCK).min(range.end);
             let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
             let len = q.len();
-            model.local_block(s1, q, p, unit, &mut block);
+            model.local_block(s1, q, p, unit, block.fill(len));
             local.first_stage(unit, q, p, &block, half);
-            model.local_block(s2, local.q(len), local.p(len), unit, &mut block);
+            model.local_block(s2, local.q(len), local.p(len), unit, block.fill(len));
             for (c, (q, (p, a))) in
                 q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
             {
-                for j in 0..len {
-                    let p3 = p[j] + a[j] * half;
-                    sum[c] += q[j] + p3 * dt;
-                }
+                // q + p_3 h with p_3 = p + a_2 h/2.
+                sum.add(c, (0..len).map(|j| q[j] + (p[j] + a[j] * half) * dt));
             }
         }
-        Vec3::from(sum)
+        sum.total()
     });
     stages.stage[3].set_mean_of_sum(model, combine_chunk_sums(&partials.sum));
 
@@ -146,16 +176,16 @@ pub(crate) fn step(
             let j = start..(start + BLOCK).min(q.len());
             let len = j.len();
             let (bq, bp) = (q.range(j.clone()), p.range(j.clone()));
-            model.local_block(&stage[0], bq, bp, unit, &mut block);
+            model.local_block(&stage[0], bq, bp, unit, block.fill(len));
             kinetic[0].add(&block);
             local.first_stage(unit, bq, bp, &block, half);
-            model.local_block(&stage[1], local.q(len), local.p(len), unit, &mut block);
+            model.local_block(&stage[1], local.q(len), local.p(len), unit, block.fill(len));
             kinetic[1].add(&block);
             local.next_stage(unit, bq, bp, &block, half);
-            model.local_block(&stage[2], local.q(len), local.p(len), unit, &mut block);
+            model.local_block(&stage[2], local.q(len), local.p(len), unit, block.fill(len));
             kinetic[2].add(&block);
             local.next_stage(unit, bq, bp, &block, dt);
-            model.local_block(&stage[3], local.q(len), local.p(len), unit, &mut block);
+            model.local_block(&stage[3], local.q(len), local.p(len), unit, block.fill(len));
             kinetic[3].add(&block);
             local.finish(unit, q.range_mut(j.clone()), p.range_mut(j), &block, h6);
         }
@@ -164,10 +194,7 @@ pub(crate) fn step(
         (kinetic.map(|k| k.total()), h)
     });
     for s in 0..4 {
-        let mut total = 0.0;
-        for (k, _) in &partials.finals {
-            total += k[s];
-        }
+        let total = combine_kinetic(partials.finals.iter().map(|(k, _)| &k[s]));
         stages.small[s].dissipated = model.dissipation_rate(total);
     }
     if let Some(hashes) = hashes {
@@ -192,25 +219,17 @@ impl Local {
     }
 
     /// Stage 2 from `y` = (q, p) and `a_1`: `q_2 = q + p h`, `p_2 = p + a_1 h`, `acc = k1`.
-    fn first_stage(&mut self, unit: crate::simd::CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+    fn first_stage(&mut self, unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
         self.advance(unit, q, p, a, h, true);
     }
 
     /// The next stage from the current one (in place) and its acceleration: `q' = q + p_s h`,
     /// `p' = p + a_s h`, `acc += 2 k_s`.
-    fn next_stage(&mut self, unit: crate::simd::CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+    fn next_stage(&mut self, unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
         self.advance(unit, q, p, a, h, false);
     }
 
-    fn advance(
-        &mut self,
-        unit: crate::simd::CheckedUnit,
-        q: Slices<'_>,
-        p: Slices<'_>,
-        a: &Block,
-        h: f64,
-        first: bool,
-    ) {
+    fn advance(&mut self, unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64, first: bool) {
         let len = q.len();
         let Local { q: lq, p: lp, acc_q, acc_p } = self;
         // The velocity of the current stage is the derivative of the position: p of `y` for
@@ -227,7 +246,7 @@ impl Local {
     }
 
     /// `y ← y + (acc + k4) h/6` for the block's `y` components.
-    fn finish(&self, unit: crate::simd::CheckedUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
+    fn finish(&self, unit: CheckedUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
         let len = q[0].len();
         for (c, y) in q.into_iter().enumerate() {
             final_update(unit, y, &self.acc_q[c][..len], &self.p[c][..len], h6);

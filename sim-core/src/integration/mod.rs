@@ -1,0 +1,172 @@
+//! Classical RK4 with a fixed step on the whole state (target, agents, moving frame), in one of
+//! two schedules that give the same bits ([`Schedule`]): [`stages`] (one fused pass over the
+//! agents per stage) and [`streaming`] (the four stages of each block of agents at once, for the
+//! mean field on the sphere at large N). Both take their blocks, lanes and summation orders from
+//! [`blocks`] and their update formulas from [`updates`]; the model ([`crate::model`]) gives the
+//! right-hand side of one agent and knows nothing of either.
+//!
+//! The arithmetic is written out term by term in the classical order (`y + h·k`, then
+//! `y + (((k1 + 2 k2) + 2 k3) + k4)·h/6`), so the bits are those of the textbook scheme. All
+//! buffers are allocated once, when the [`crate::World`] is built; a step allocates nothing.
+
+pub(crate) mod blocks;
+mod stages;
+pub(crate) mod streaming;
+mod updates;
+
+use crate::geometry::Vec3;
+use crate::model::Model;
+use crate::parallel::Exec;
+use crate::state::State;
+use crate::vectors::Vectors;
+use blocks::Scratch;
+use streaming::Partials;
+
+/// The RK4 stage buffers (working memory only; the state lives in [`State`]).
+#[derive(Debug, Clone)]
+pub(crate) struct Rk4 {
+    /// Stage inputs, used alternately.
+    stage: [State; 2],
+    /// `k1 + 2 k2 + 2 k3 + ...` of the agents so far.
+    acc_q: Vectors,
+    acc_p: Vectors,
+    scratch: Scratch,
+    /// The streaming schedule's partials, when it is used (see [`Schedule`]).
+    streaming: Option<Partials>,
+    /// The hashes of the agents' chunks after the last step, when [`Rk4::set_hashing`] is on.
+    hashes: ChunkHashes,
+}
+
+/// The state hash's chunk hashes, computed in the step's last pass while the agents are in cache.
+#[derive(Debug, Clone, Default)]
+struct ChunkHashes {
+    /// Asked for, and possible: the pass chunks are the hash's chunks.
+    on: bool,
+    /// `hashes` hold the state after the last step.
+    fresh: bool,
+    hashes: Vec<u64>,
+    /// Per chunk of the last pass: (kinetic sum, hash).
+    finals: Vec<(f64, u64)>,
+}
+
+/// How the agents' RK4 stages are organised. Both give the same bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Schedule {
+    /// Streaming where the model allows it and N is beyond the caches, stages otherwise.
+    #[default]
+    Auto,
+    /// One pass over the agents per stage, through stage buffers (4 evaluations per agent).
+    Stages,
+    /// The four stages of each block of agents at once, the stage means recomputed in three
+    /// read-only passes (7 evaluations per agent, a fifth of the memory traffic; the mean field
+    /// on the sphere without flocking only).
+    Streaming,
+}
+
+/// A schedule name that does not exist.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown schedule `{0}` (use auto, stages or streaming)")]
+pub struct UnknownSchedule(pub String);
+
+impl std::str::FromStr for Schedule {
+    type Err = UnknownSchedule;
+    fn from_str(s: &str) -> Result<Self, UnknownSchedule> {
+        match s {
+            "auto" => Ok(Schedule::Auto),
+            "stages" => Ok(Schedule::Stages),
+            "streaming" => Ok(Schedule::Streaming),
+            _ => Err(UnknownSchedule(s.to_string())),
+        }
+    }
+}
+
+impl std::fmt::Display for Schedule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Schedule::Auto => "auto",
+            Schedule::Stages => "stages",
+            Schedule::Streaming => "streaming",
+        })
+    }
+}
+
+/// Agents from which [`Schedule::Auto`] streams. Measured on 2 cores (BENCHMARKS.md): the stage
+/// passes win up to N = 10⁵, where their buffers (192 B per agent) still stream from L3;
+/// streaming wins by 1.5× at 10⁶, where they come from DRAM.
+pub const STREAMING_FROM: usize = 262_144;
+
+/// How `u_γ` is supplied to a step.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Input<'a> {
+    /// Evaluate the model's built-in target law at each stage time.
+    Law(&'a crate::model::TargetLaw),
+    /// Hold this input over the whole step (zero-order hold).
+    Held(Vec3),
+}
+
+impl Input<'_> {
+    #[inline]
+    fn at(&self, t: f64) -> Vec3 {
+        match self {
+            Input::Law(law) => law.input(t, &Vec3::zeros()),
+            Input::Held(u) => *u,
+        }
+    }
+}
+
+impl Rk4 {
+    /// Buffers for `model`'s agents on `schedule`; `None` if the model cannot stream.
+    pub(crate) fn with_schedule(model: &Model, schedule: Schedule) -> Option<Self> {
+        let n = model.n();
+        let streaming = match schedule {
+            Schedule::Auto => model.is_local_sphere() && n >= STREAMING_FROM,
+            Schedule::Stages => false,
+            Schedule::Streaming if model.is_local_sphere() => true,
+            Schedule::Streaming => return None,
+        };
+        // The streaming schedule keeps only the non-agent variables of the stages.
+        let buffers = if streaming { 0 } else { n };
+        Some(Rk4 {
+            stage: [State::zeros_like(buffers), State::zeros_like(buffers)],
+            acc_q: Vectors::zeros(buffers),
+            acc_p: Vectors::zeros(buffers),
+            scratch: Scratch::new(buffers, model.chunk()),
+            streaming: streaming.then(|| Partials::new(n, model.chunk())),
+            hashes: ChunkHashes::default(),
+        })
+    }
+
+    /// Computes the chunk hashes of the state hash in each step's last pass (see
+    /// [`Rk4::chunk_hashes`]); only the O(N) paths hash in the step, the others never do.
+    pub(crate) fn set_hashing(&mut self, model: &Model, on: bool) {
+        let on = on && model.chunk() == crate::parallel::CHUNK;
+        let k = crate::parallel::n_chunks(model.n(), crate::parallel::CHUNK);
+        // The stage passes carry (kinetic, hash) per chunk out of the last pass; streaming
+        // carries its own.
+        let finals = if on && self.streaming.is_none() { k } else { 0 };
+        self.hashes = ChunkHashes { on, fresh: false, hashes: vec![0; k], finals: vec![(0.0, 0); finals] };
+    }
+
+    /// The chunk hashes of the state the last step produced, if the step computed them.
+    pub(crate) fn chunk_hashes(&self) -> Option<&[u64]> {
+        self.hashes.fresh.then_some(&self.hashes.hashes[..])
+    }
+
+    /// The schedule in use ([`Schedule::Stages`] or [`Schedule::Streaming`]).
+    pub(crate) fn schedule(&self) -> Schedule {
+        if self.streaming.is_some() {
+            Schedule::Streaming
+        } else {
+            Schedule::Stages
+        }
+    }
+
+    /// Advances `y` from time `t` to `t + dt`; the bits do not depend on `exec`'s threads.
+    pub(crate) fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
+        if self.streaming.is_some() {
+            self.step_streaming(model, input, t, dt, y, exec)
+        } else {
+            self.step_stages(model, input, t, dt, y, exec)
+        }
+    }
+}

@@ -1,0 +1,185 @@
+//! [`super::Schedule::Stages`]: one pass over the agents per RK4 stage. Each pass computes `k_s` for a
+//! chunk of agents and at once writes the next stage `y + c_s h k_s` and the running sum
+//! `k1 + 2 k2 + 2 k3 + k4`, so the agents' data stream through memory four times per step, not
+//! eight. Every model takes this schedule; [`Model::derivative`] is its first pass without the
+//! updates.
+
+use super::blocks::{combine_kinetic, for_blocks, prepare, Scratch};
+use super::updates::{final_update, small_final, small_stage, stage_update};
+use super::{ChunkHashes, Input, Rk4};
+use crate::diagnostics::chunk_hash;
+use crate::geometry::Vec3;
+use crate::model::{Model, Small};
+use crate::parallel::{n_chunks, Exec};
+use crate::state::State;
+use crate::vectors::{SlicesMut, Vectors};
+
+impl Rk4 {
+    /// One step on [`super::Schedule::Stages`].
+    pub(super) fn step_stages(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
+        let half = 0.5 * dt;
+        // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
+        let u_half = input.at(t + half);
+        let [a, b] = &mut self.stage;
+        let mut pass = Pass { model, acc_q: &mut self.acc_q, acc_p: &mut self.acc_p, scratch: &mut self.scratch, exec };
+        let k1 = pass.stage(&input.at(t), y, y, a, half, true);
+        small_stage(a, y, half, &k1);
+        let k2 = pass.stage(&u_half, a, y, b, half, false);
+        small_stage(b, y, half, &k2);
+        let k3 = pass.stage(&u_half, b, y, a, dt, false);
+        small_stage(a, y, dt, &k3);
+        let h6 = dt / 6.0;
+        let hashes = &mut self.hashes;
+        let k4 = pass.last(&input.at(t + dt), a, y, h6, hashes);
+        hashes.fresh = hashes.on;
+        small_final(y, [&k1, &k2, &k3, &k4], h6);
+    }
+}
+
+impl Model {
+    /// The right-hand side `f(y)` for the input `u = u_γ(t)`, on the calling thread (for tests
+    /// and analysis: it allocates its result and working memory; the integrator never calls it).
+    ///
+    /// The result also holds the moving frame's `S' = W S` and the dissipation rate `2 c_p E_k`
+    /// (MODEL.md §6); these are diagnostics and never feed back into the motion. The integrator
+    /// fuses the same per-agent code with its stage updates (see [`crate::Schedule`]), so the bits
+    /// are those of a step's first stage.
+    ///
+    /// # Panics
+    ///
+    /// If `y` has another number of agents than the model.
+    pub fn derivative(&self, u: &Vec3, y: &State) -> State {
+        assert_eq!(y.n(), self.n(), "the state has {} agents but the model has n = {}", y.n(), self.n());
+        let mut dy = State::zeros_like(self.n());
+        let mut scratch = Scratch::new(self.n(), self.chunk());
+        self.derivative_into(u, y, &mut dy, &mut scratch, &Exec::serial());
+        dy
+    }
+
+    /// Writes `dy = f(y)` into buffers of the model's shape ([`Scratch::new`] for `n` agents and
+    /// the model's chunk). Allocates nothing. The result does not depend on `exec`'s threads.
+    fn derivative_into(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
+        assert_eq!(scratch.kinetic.len(), n_chunks(self.n(), self.chunk()), "scratch of another shape");
+        let stage = prepare(self, u, y, scratch, exec);
+        let Scratch { directions, kinetic, .. } = scratch;
+        let directions: &[Vec3] = directions;
+        let chunk = self.chunk();
+        exec.map_chunks(chunk, (&mut dy.q, &mut dy.p), kinetic, |c, (mut dq, mut dp)| {
+            let base = c * chunk;
+            for_blocks(self, &stage, y, base..base + dq.len(), directions, exec.checked_unit(), |start, block, len| {
+                for j in 0..len {
+                    dq.set(start + j, y.p.get(base + start + j));
+                    dp.set(start + j, block.get(j));
+                }
+            })
+        });
+        let small = self.small_derivative(y, &stage, combine_kinetic(&*kinetic));
+        dy.target = small.target;
+        dy.frame = small.frame;
+        dy.dissipated = small.dissipated;
+    }
+}
+
+/// What every pass of [`super::Schedule::Stages`] over the agents borrows: the model, the agents'
+/// accumulators `k1 + 2 k2 + 2 k3` (q and p), the right-hand side's scratch and the workers.
+struct Pass<'a> {
+    model: &'a Model,
+    acc_q: &'a mut Vectors,
+    acc_p: &'a mut Vectors,
+    scratch: &'a mut Scratch,
+    exec: &'a Exec,
+}
+
+impl Pass<'_> {
+    /// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`.
+    fn stage(&mut self, u: &Vec3, input: &State, y: &State, next: &mut State, h: f64, first: bool) -> Small {
+        let (model, exec) = (self.model, self.exec);
+        let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
+        let stage = prepare(model, u, input, scratch, exec);
+        let Scratch { directions, kinetic, .. } = scratch;
+        let directions: &[Vec3] = directions;
+        let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
+        let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
+        exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
+            let base = c * chunk;
+            for_blocks(model, &stage, input, base..base + nq.len(), directions, vector_unit, |start, block, len| {
+                let (i, j) = (base + start, start..start + len);
+                let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
+                let yp = yp.range(i..i + len);
+                let (nq, np, aq, ap) =
+                    (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                let dp = block.a();
+                for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
+                    stage_update(vector_unit, n, a, y, d, h, first);
+                }
+                for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
+                    stage_update(vector_unit, n, a, y, d, h, first);
+                }
+            })
+        });
+        model.small_derivative(input, &stage, combine_kinetic(&*kinetic))
+    }
+
+    /// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place.
+    fn last(&mut self, u: &Vec3, input: &State, y: &mut State, h6: f64, hashes: &mut ChunkHashes) -> Small {
+        let (model, exec) = (self.model, self.exec);
+        let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
+        let stage = prepare(model, u, input, scratch, exec);
+        let Scratch { directions, kinetic, .. } = scratch;
+        let directions: &[Vec3] = directions;
+        let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
+        let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
+        let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
+        let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {
+            let base = c * chunk;
+            let kinetic = for_blocks(
+                model,
+                &stage,
+                input,
+                base..base + yq.len(),
+                directions,
+                vector_unit,
+                |start, block, len| {
+                    let (i, j) = (base + start, start..start + len);
+                    let dq = input.p.slices().range(i..i + len);
+                    let (yq, yp, aq, ap) =
+                        (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                    let dp = block.a();
+                    for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
+                        final_update(vector_unit, y, a, d, h6);
+                    }
+                    for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
+                        final_update(vector_unit, y, a, d, h6);
+                    }
+                },
+            );
+            // The chunk is still in cache: hashing it now costs a fraction of a later pass.
+            let h = if hash { chunk_hash(vector_unit, yq.as_slices(), yp.as_slices()) } else { 0 };
+            (kinetic, h)
+        };
+        if hash {
+            exec.map_chunks(
+                chunk,
+                parts,
+                finals,
+                |c, parts: ((SlicesMut<'_>, SlicesMut<'_>), (SlicesMut<'_>, SlicesMut<'_>))| run(c, parts),
+            );
+            for ((k, h), (e, x)) in kinetic.iter_mut().zip(hashes.hashes.iter_mut()).zip(hashes.finals.iter()) {
+                *k = *e;
+                *h = *x;
+            }
+        } else {
+            exec.map_chunks(chunk, parts, kinetic, |c, parts| run(c, parts).0);
+        }
+        model.small_derivative(input, &stage, combine_kinetic(&*kinetic))
+    }
+}
+
+/// A chunk of the last pass: the state's q and p, the accumulators' q and p.
+type ChunkParts<'a> = ((SlicesMut<'a>, SlicesMut<'a>), (SlicesMut<'a>, SlicesMut<'a>));
+
+/// The three components of four arrays, component by component.
+#[inline(always)]
+fn zip4<A, B, C, D>(a: [A; 3], b: [B; 3], c: [C; 3], d: [D; 3]) -> impl Iterator<Item = (A, B, C, D)> {
+    a.into_iter().zip(b).zip(c).zip(d).map(|(((a, b), c), d)| (a, b, c, d))
+}

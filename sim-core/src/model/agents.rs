@@ -1,0 +1,364 @@
+//! The right-hand side of one agent: every force term and control law of the paper on S²
+//! (MODEL.md §1–§2) and of the flat comparison model (§3), given a stage's shared quantities
+//! ([`Stage`]: the target's motion, w_γ, w_γ', the means), and the derivatives of the few
+//! non-agent variables ([`Small`]). The mean field on the sphere has a second, vectorised form
+//! for a block of agents ([`Model::local_block`]); both forms share [`Model::sphere_terms`], so
+//! they give the same bits.
+
+use super::{ControlLaw, Cooperation, Geometry, Kernel, Model};
+use crate::det_math;
+use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
+use crate::simd::{multiversion, CheckedUnit};
+use crate::state::{Body, State};
+use crate::vectors::{Slices, Vectors};
+
+/// One RK4 stage's shared quantities: [`Model::stage_frame`], then the means once summed.
+pub(crate) struct Stage {
+    f: Shared,
+    target_accel: Vec3,
+    sphere: bool,
+}
+
+impl Stage {
+    /// Sets the mean field from the sum of the stage's positions: `σ q̄` on the sphere, `q̄` on
+    /// the flat model.
+    pub(crate) fn set_mean_of_sum(&mut self, model: &Model, sum: Vec3) {
+        let mean = sum / model.n() as f64;
+        self.f.mean = if self.sphere { mean * model.spec.sigma } else { mean };
+    }
+
+    /// Sets the mean velocity (flocking on the flat model) from the sum of the stage's velocities.
+    pub(crate) fn set_mean_velocity_of_sum(&mut self, model: &Model, sum: Vec3) {
+        self.f.mean_p = sum / model.n() as f64;
+    }
+}
+
+/// Where [`Model::local_block`] writes, for each agent of a block: the acceleration's
+/// components and the kinetic term.
+pub(crate) struct BlockOut<'a> {
+    /// a_x, a_y, a_z.
+    pub(crate) a: [&'a mut [f64]; 3],
+    /// The agent's `|v|²` in the moving frame.
+    pub(crate) e: &'a mut [f64],
+}
+
+/// The derivatives of the few non-agent variables.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Small {
+    pub(crate) target: Body,
+    pub(crate) frame: [Vec3; 3],
+    pub(crate) dissipated: f64,
+}
+
+/// The target-dependent quantities every agent of one stage uses.
+struct Shared {
+    qg: Vec3,
+    pg: Vec3,
+    w: Vec3,
+    w_dot: Vec3,
+    /// σ q̄ for the mean field, q̄ on the flat model.
+    mean: Vec3,
+    mean_p: Vec3,
+    u: Vec3,
+    /// The moving frame S of the stage (for the kinetic term `Sᵀ v`).
+    moving_frame: [Vec3; 3],
+}
+
+/// The control law and the radial feedback of an agent's acceleration on the sphere: constants
+/// at compile time in the vectorised loop ([`local_sphere`]), so that it has no branches.
+#[derive(Clone, Copy)]
+struct Steering {
+    law: ControlLaw,
+    k0: Option<f64>,
+}
+
+/// The terms of an agent's acceleration that sum over the other agents.
+struct Coupling {
+    cooperation: Vec3,
+    flocking: Option<Vec3>,
+}
+
+impl Model {
+    /// A stage's shared quantities from the non-agent variables of `y` only (target, frame); the
+    /// means are left at zero for [`Stage::set_mean_of_sum`].
+    pub(crate) fn stage_frame(&self, u: &Vec3, y: &State) -> Stage {
+        let s = &self.spec;
+        let (qg, pg) = (y.target.q, y.target.p);
+        let sphere = s.geometry == Geometry::Sphere;
+        let (ag, w, w_dot) = if sphere {
+            let qg2 = dot(&qg, &qg);
+            let ug = *u * qg2 - qg * dot(u, &qg);
+            let ag = ug - qg * (dot(&pg, &pg) / qg2);
+            // w_γ' from the target's actual acceleration: (q × p)' = p × p + q × p' = q × p'.
+            (ag, cross(&qg, &pg), cross(&qg, &ag))
+        } else {
+            (*u, Vec3::zeros(), Vec3::zeros())
+        };
+        let (mean, mean_p) = (Vec3::zeros(), Vec3::zeros());
+        Stage { f: Shared { qg, pg, w, w_dot, mean, mean_p, u: *u, moving_frame: y.frame }, target_accel: ag, sphere }
+    }
+
+    /// Whether a stage's means need the agents' velocities summed (flocking on the flat model).
+    pub(crate) fn needs_mean_velocity(&self) -> bool {
+        self.spec.psi != 0.0 && self.spec.geometry == Geometry::Flat
+    }
+
+    /// Whether a stage needs the directions `q/|q|` of [`Model::directions`] (flocking on the
+    /// sphere).
+    pub(crate) fn needs_directions(&self) -> bool {
+        self.spec.psi != 0.0 && self.spec.geometry == Geometry::Sphere
+    }
+
+    /// The directions `q_i/|q_i|` for the flocking term.
+    pub(crate) fn directions(&self, q: &Vectors, out: &mut [Vec3]) {
+        for (x, q) in out.iter_mut().zip(q.iter()) {
+            *x = q / dot(&q, &q).sqrt();
+        }
+    }
+
+    /// The accelerations and kinetic terms of one block of agents at positions `q` and
+    /// velocities `p` on a local-sphere stage ([`Model::is_local_sphere`]): one branch-free loop
+    /// per law and radial feedback, on `vector_unit`.
+    #[inline(always)]
+    pub(crate) fn local_block(
+        &self,
+        stage: &Stage,
+        q: Slices<'_>,
+        p: Slices<'_>,
+        vector_unit: CheckedUnit,
+        out: BlockOut<'_>,
+    ) {
+        debug_assert!(self.is_local_sphere());
+        const NONE: u8 = ControlLaw::None.code();
+        const PAPER: u8 = ControlLaw::Paper.code();
+        const EXACT: u8 = ControlLaw::Exact.code();
+        let (f, u) = (&stage.f, vector_unit);
+        match (self.spec.law, self.spec.k0 != 0.0) {
+            (ControlLaw::None | ControlLaw::MatchTarget, false) => local_sphere::<NONE, false>(u, self, f, q, p, out),
+            (ControlLaw::None | ControlLaw::MatchTarget, true) => local_sphere::<NONE, true>(u, self, f, q, p, out),
+            (ControlLaw::Paper, false) => local_sphere::<PAPER, false>(u, self, f, q, p, out),
+            (ControlLaw::Paper, true) => local_sphere::<PAPER, true>(u, self, f, q, p, out),
+            (ControlLaw::Exact, false) => local_sphere::<EXACT, false>(u, self, f, q, p, out),
+            (ControlLaw::Exact, true) => local_sphere::<EXACT, true>(u, self, f, q, p, out),
+        }
+    }
+
+    /// The acceleration of agent `i` and its contribution to `2N E_k`.
+    #[inline(always)]
+    pub(crate) fn agent(&self, i: usize, y: &State, stage: &Stage, directions: &[Vec3]) -> (Vec3, f64) {
+        if stage.sphere {
+            self.sphere_agent(i, y, &stage.f, directions)
+        } else {
+            self.flat_agent(i, y, &stage.f)
+        }
+    }
+
+    /// The derivatives of the target, the moving frame and the dissipated energy, from the
+    /// stage's kinetic sum `Σ |v_i|²`.
+    pub(crate) fn small_derivative(&self, y: &State, stage: &Stage, kinetic_total: f64) -> Small {
+        let w = stage.f.w;
+        Small {
+            target: Body { q: y.target.p, p: stage.target_accel },
+            frame: [cross(&w, &y.frame[0]), cross(&w, &y.frame[1]), cross(&w, &y.frame[2])],
+            dissipated: self.dissipation_rate(kinetic_total),
+        }
+    }
+
+    /// `2 c_p E_k` with `E_k = (1/2N) Σ |v_i|²`, from the kinetic sum `Σ |v_i|²`.
+    pub(crate) fn dissipation_rate(&self, kinetic_total: f64) -> f64 {
+        self.spec.c_p * kinetic_total * self.inv_n
+    }
+
+    /// The acceleration of agent `i` on the sphere and its `|v_i|²` in the moving frame.
+    #[inline(always)]
+    fn sphere_agent(&self, i: usize, y: &State, f: &Shared, directions: &[Vec3]) -> (Vec3, f64) {
+        let s = &self.spec;
+        let (q, p) = (y.q.get(i), y.p.get(i));
+        let cooperation = match s.cooperation {
+            Cooperation::MeanField => mean_field_sphere(&q, f),
+            Cooperation::Pairwise(kernel) => self.pairwise_sphere(kernel, i, &y.q),
+        };
+        let flocking = (s.psi != 0.0).then(|| flocking_sphere(i, directions, &y.p) * (s.psi * self.inv_n));
+        let steering = Steering { law: s.law, k0: (s.k0 != 0.0).then_some(s.k0) };
+        self.sphere_terms(steering, &q, &p, f, Coupling { cooperation, flocking })
+    }
+
+    /// Every term of an agent's acceleration on the sphere, given the terms that sum over the
+    /// other agents, and its `|v|²` in the moving frame.
+    #[inline(always)]
+    fn sphere_terms(&self, steering: Steering, q: &Vec3, p: &Vec3, f: &Shared, coupling: Coupling) -> (Vec3, f64) {
+        let s = &self.spec;
+        let (q, p) = (*q, *p);
+        let qq = dot(&q, &q);
+        let mut a = q * (-dot(&p, &p) / qq);
+        a += coupling.cooperation;
+        a += (f.qg * qq - q * dot(&q, &f.qg)) * s.c_q;
+        a += (rotate_p(&f.qg, &q, &f.pg) - p) * s.c_p;
+        match steering.law {
+            ControlLaw::None | ControlLaw::MatchTarget => {}
+            ControlLaw::Paper => a += u1(&f.w, &f.w_dot, &q, &p),
+            ControlLaw::Exact => {
+                let wq = dot(&f.w, &q);
+                a += u1(&f.w, &f.w_dot, &q, &p) - (f.w - q * (wq / qq)) * wq;
+            }
+        }
+        if let Some(flocking) = coupling.flocking {
+            a += flocking;
+        }
+        if let Some(k0) = steering.k0 {
+            a -= (q - q / qq.sqrt()) * k0;
+        }
+        let v = frame_transpose_mul(&f.moving_frame, &(p - cross(&f.w, &q)));
+        (a, dot(&v, &v))
+    }
+
+    /// The acceleration of agent `i` on the flat model and its `|p_i - p_γ|²`.
+    #[inline(always)]
+    fn flat_agent(&self, i: usize, y: &State, f: &Shared) -> (Vec3, f64) {
+        let s = &self.spec;
+        let (q, p) = (y.q.get(i), y.p.get(i));
+        let mut a = match s.cooperation {
+            Cooperation::MeanField => (f.mean - q) * s.sigma,
+            Cooperation::Pairwise(kernel) => self.pairwise_flat(kernel, i, &y.q),
+        };
+        a += (f.qg - q) * s.c_q;
+        a += (f.pg - p) * s.c_p;
+        if s.law == ControlLaw::MatchTarget {
+            a += f.u;
+        }
+        if s.psi != 0.0 {
+            a += (f.mean_p - p) * s.psi;
+        }
+        let v = p - f.pg;
+        (a, dot(&v, &v))
+    }
+
+    /// `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, the j = i term being zero.
+    fn pairwise_sphere(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
+        let qi = q.get(i);
+        let qq = dot(&qi, &qi);
+        let mut weighted = Vec3::zeros();
+        let mut projection = 0.0;
+        self.for_pair_blocks(kernel, i, q, |j, qj, w| {
+            if j != i {
+                weighted += qj * w;
+                projection += w * dot(&qi, &qj);
+            }
+        });
+        (weighted * qq - qi * projection) * self.inv_n
+    }
+
+    /// `(1/N) Σ_j σ_ij (q_j - q_i)`.
+    fn pairwise_flat(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
+        let qi = q.get(i);
+        let mut acc = Vec3::zeros();
+        self.for_pair_blocks(kernel, i, q, |j, qj, w| {
+            if j != i {
+                acc += (qj - qi) * w;
+            }
+        });
+        acc * self.inv_n
+    }
+
+    /// Calls `visit(j, q_j, σ_ij)` for every agent j in index order (j = i included: callers
+    /// skip it). The weights are computed [`PAIR_BLOCK`] agents at a time, the distances in one
+    /// loop and the kernel in a second, so that the distances vectorise and the power's libm
+    /// calls run with nothing else live; the sums are the callers', in the order they always
+    /// were, so the blocks change no bit.
+    #[inline(always)]
+    fn for_pair_blocks(&self, kernel: Kernel, i: usize, q: &Vectors, mut visit: impl FnMut(usize, Vec3, f64)) {
+        let qi = q.get(i);
+        let (all, sigma) = (q.slices(), self.spec.sigma);
+        let mut w = [0.0; PAIR_BLOCK];
+        for start in (0..q.len()).step_by(PAIR_BLOCK) {
+            let b = all.range(start..(start + PAIR_BLOCK).min(q.len()));
+            let w = &mut w[..b.len()];
+            match kernel {
+                Kernel::Constant => w.fill(sigma),
+                Kernel::CuckerSmale { beta } => {
+                    // |q_i - q_j|² = |q_j - q_i|² bit for bit (negation is exact).
+                    for (k, x) in w.iter_mut().enumerate() {
+                        let d = qi - b.get(k);
+                        *x = 1.0 + dot(&d, &d);
+                    }
+                    for x in w.iter_mut() {
+                        *x = sigma / det_math::pow(*x, beta);
+                    }
+                }
+            }
+            for (k, &wk) in w.iter().enumerate() {
+                visit(start + k, b.get(k), wk);
+            }
+        }
+    }
+}
+
+/// Agents per block of kernel weights ([`Model::for_pair_blocks`]): on the stack, in L1.
+const PAIR_BLOCK: usize = 64;
+
+/// The mean-field cooperation `σ(|q|² q̄ - <q, q̄> q)` (`f.mean` holds `σ q̄`).
+#[inline(always)]
+fn mean_field_sphere(q: &Vec3, f: &Shared) -> Vec3 {
+    f.mean * dot(q, q) - q * dot(q, &f.mean)
+}
+
+/// `Sᵀ x` for the frame columns `s`.
+#[inline(always)]
+fn frame_transpose_mul(s: &[Vec3; 3], x: &Vec3) -> Vec3 {
+    Vec3::new(dot(&s[0], x), dot(&s[1], x), dot(&s[2], x))
+}
+
+/// The accelerations of a block of agents in the mean field on the sphere (`q`, `p`: the
+/// block's positions and velocities), for the law `ControlLaw::from_code(LAW)`, with the
+/// radial feedback if `K0`: a loop without branches, compiled for each [`crate::VectorUnit`].
+#[inline(always)]
+fn local_sphere_block<const LAW: u8, const K0: bool>(
+    model: &Model,
+    f: &Shared,
+    q: Slices<'_>,
+    p: Slices<'_>,
+    out: BlockOut<'_>,
+) {
+    let n = q.len();
+    // Both slices cut to n: with equal known lengths the loop is vectorised whole, without a
+    // scalar tail for the bounds of q.y and q.z (measured: 16–45 % of the kernel, 1 thread).
+    let (q, p) = (q.range(0..n), p.range(0..n));
+    let BlockOut { a: [ax, ay, az], e } = out;
+    let (ax, ay, az, e) = (&mut ax[..n], &mut ay[..n], &mut az[..n], &mut e[..n]);
+    let steering = Steering { law: ControlLaw::from_code(LAW), k0: if K0 { Some(model.spec.k0) } else { None } };
+    for j in 0..n {
+        let (qj, pj) = (q.get(j), p.get(j));
+        let coupling = Coupling { cooperation: mean_field_sphere(&qj, f), flocking: None };
+        let (a, k) = model.sphere_terms(steering, &qj, &pj, f, coupling);
+        ax[j] = a.x;
+        ay[j] = a.y;
+        az[j] = a.z;
+        e[j] = k;
+    }
+}
+
+multiversion!(fn local_sphere<const LAW: u8, const K0: bool>(
+    model: &Model,
+    f: &Shared,
+    q: Slices<'_>,
+    p: Slices<'_>,
+    out: BlockOut<'_>,
+) => local_sphere_block);
+
+/// The printed law U1: `2<w,q>(q × p) + w' × q`.
+#[inline(always)]
+fn u1(w: &Vec3, w_dot: &Vec3, q: &Vec3, p: &Vec3) -> Vec3 {
+    cross(q, p) * (2.0 * dot(w, q)) + cross(w_dot, q)
+}
+
+/// `Σ_{j≠i} (R_{x_j→x_i}(p_j) - p_i)` on the directions `x = q/|q|`.
+fn flocking_sphere(i: usize, x: &[Vec3], p: &Vectors) -> Vec3 {
+    let (xi, pi) = (x[i], p.get(i));
+    let mut acc = Vec3::zeros();
+    for (j, (xj, pj)) in x.iter().zip(p.iter()).enumerate() {
+        if j != i {
+            acc += rotate_rodrigues(xj, &xi, &pj) - pi;
+        }
+    }
+    acc
+}
