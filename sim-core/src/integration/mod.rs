@@ -25,8 +25,8 @@ use streaming::Partials;
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
 #[derive(Debug, Clone)]
 pub(crate) struct Rk4 {
-    /// Stage inputs, used alternately.
-    stage: [State; 2],
+    /// The inputs of stages 2–4 (`y + c_s h k_s`), used alternately.
+    inputs: [State; 2],
     /// `k1 + 2 k2 + 2 k3 + ...` of the agents so far.
     acc_q: Vectors,
     acc_p: Vectors,
@@ -127,7 +127,7 @@ impl Rk4 {
         // The streaming schedule keeps only the non-agent variables of the stages.
         let buffers = if streaming { 0 } else { n };
         Some(Rk4 {
-            stage: [State::zeros_like(buffers), State::zeros_like(buffers)],
+            inputs: [State::zeros_like(buffers), State::zeros_like(buffers)],
             acc_q: Vectors::zeros(buffers),
             acc_p: Vectors::zeros(buffers),
             scratch: Scratch::new(buffers, model.chunk()),

@@ -20,7 +20,7 @@ impl Rk4 {
         let half = 0.5 * dt;
         // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
         let u_half = input.at(t + half);
-        let [a, b] = &mut self.stage;
+        let [a, b] = &mut self.inputs;
         let mut pass = Pass { model, acc_q: &mut self.acc_q, acc_p: &mut self.acc_p, scratch: &mut self.scratch, exec };
         let k1 = pass.stage(&input.at(t), y, y, a, half, true);
         small_stage(a, y, half, &k1);

@@ -37,7 +37,7 @@ impl Rk4 {
     ) {
         let half = 0.5 * dt;
         let u_half = input.at(t + half);
-        let [a, b] = &mut self.stage;
+        let [a, b] = &mut self.inputs;
         let s1 = model.stage_frame(&input.at(t), y);
         let k1 = model.small_derivative(y, &s1, 0.0);
         small_stage(a, y, half, &k1);
@@ -105,7 +105,7 @@ pub(crate) fn step(
 ) {
     let hash = hashes.is_some();
     let (half, h6) = (0.5 * dt, dt / 6.0);
-    let (chunk, unit) = (model.chunk(), exec.checked_unit());
+    let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
     let n = y.n();
     let (yq, yp) = (y.q.slices(), y.p.slices());
 
@@ -132,7 +132,7 @@ pub(crate) fn step(
         for start in range.clone().step_by(BLOCK) {
             let block_range = start..(start + BLOCK).min(range.end);
             let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
-            model.local_block(s1, q, p, unit, block.fill(q.len()));
+            model.local_block(s1, q, p, vector_unit, block.fill(q.len()));
             for (c, (q, (p, a))) in
                 q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
             {
@@ -153,9 +153,9 @@ pub(crate) fn step(
             let block_range = start..(start + BLOCK).min(range.end);
             let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
             let len = q.len();
-            model.local_block(s1, q, p, unit, block.fill(len));
-            local.first_stage(unit, q, p, &block, half);
-            model.local_block(s2, local.q(len), local.p(len), unit, block.fill(len));
+            model.local_block(s1, q, p, vector_unit, block.fill(len));
+            local.first_stage(vector_unit, q, p, &block, half);
+            model.local_block(s2, local.q(len), local.p(len), vector_unit, block.fill(len));
             for (c, (q, (p, a))) in
                 q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
             {
@@ -176,21 +176,21 @@ pub(crate) fn step(
             let j = start..(start + BLOCK).min(q.len());
             let len = j.len();
             let (bq, bp) = (q.range(j.clone()), p.range(j.clone()));
-            model.local_block(&stage[0], bq, bp, unit, block.fill(len));
+            model.local_block(&stage[0], bq, bp, vector_unit, block.fill(len));
             kinetic[0].add(&block);
-            local.first_stage(unit, bq, bp, &block, half);
-            model.local_block(&stage[1], local.q(len), local.p(len), unit, block.fill(len));
+            local.first_stage(vector_unit, bq, bp, &block, half);
+            model.local_block(&stage[1], local.q(len), local.p(len), vector_unit, block.fill(len));
             kinetic[1].add(&block);
-            local.next_stage(unit, bq, bp, &block, half);
-            model.local_block(&stage[2], local.q(len), local.p(len), unit, block.fill(len));
+            local.next_stage(vector_unit, bq, bp, &block, half);
+            model.local_block(&stage[2], local.q(len), local.p(len), vector_unit, block.fill(len));
             kinetic[2].add(&block);
-            local.next_stage(unit, bq, bp, &block, dt);
-            model.local_block(&stage[3], local.q(len), local.p(len), unit, block.fill(len));
+            local.next_stage(vector_unit, bq, bp, &block, dt);
+            model.local_block(&stage[3], local.q(len), local.p(len), vector_unit, block.fill(len));
             kinetic[3].add(&block);
-            local.finish(unit, q.range_mut(j.clone()), p.range_mut(j), &block, h6);
+            local.finish(vector_unit, q.range_mut(j.clone()), p.range_mut(j), &block, h6);
         }
         // The chunk is still in cache: hashing it now costs a fraction of a later pass.
-        let h = if hash { chunk_hash(unit, q.as_slices(), p.as_slices()) } else { 0 };
+        let h = if hash { chunk_hash(vector_unit, q.as_slices(), p.as_slices()) } else { 0 };
         (kinetic.map(|k| k.total()), h)
     });
     for s in 0..4 {
@@ -219,17 +219,17 @@ impl Local {
     }
 
     /// Stage 2 from `y` = (q, p) and `a_1`: `q_2 = q + p h`, `p_2 = p + a_1 h`, `acc = k1`.
-    fn first_stage(&mut self, unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
-        self.advance(unit, q, p, a, h, true);
+    fn first_stage(&mut self, vector_unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+        self.advance(vector_unit, q, p, a, h, true);
     }
 
     /// The next stage from the current one (in place) and its acceleration: `q' = q + p_s h`,
     /// `p' = p + a_s h`, `acc += 2 k_s`.
-    fn next_stage(&mut self, unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
-        self.advance(unit, q, p, a, h, false);
+    fn next_stage(&mut self, vector_unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64) {
+        self.advance(vector_unit, q, p, a, h, false);
     }
 
-    fn advance(&mut self, unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64, first: bool) {
+    fn advance(&mut self, vector_unit: CheckedUnit, q: Slices<'_>, p: Slices<'_>, a: &Block, h: f64, first: bool) {
         let len = q.len();
         let Local { q: lq, p: lp, acc_q, acc_p } = self;
         // The velocity of the current stage is the derivative of the position: p of `y` for
@@ -238,21 +238,21 @@ impl Local {
         for c in 0..3 {
             let (y, d): (&[f64], &[f64]) =
                 if first { (q.components()[c], p.components()[c]) } else { (q.components()[c], &lp[c][..len]) };
-            stage_update(unit, &mut lq[c][..len], &mut acc_q[c][..len], y, d, h, first);
+            stage_update(vector_unit, &mut lq[c][..len], &mut acc_q[c][..len], y, d, h, first);
         }
         for (c, a) in a.a().into_iter().enumerate() {
-            stage_update(unit, &mut lp[c][..len], &mut acc_p[c][..len], p.components()[c], a, h, first);
+            stage_update(vector_unit, &mut lp[c][..len], &mut acc_p[c][..len], p.components()[c], a, h, first);
         }
     }
 
     /// `y ← y + (acc + k4) h/6` for the block's `y` components.
-    fn finish(&self, unit: CheckedUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
+    fn finish(&self, vector_unit: CheckedUnit, q: [&mut [f64]; 3], p: [&mut [f64]; 3], a: &Block, h6: f64) {
         let len = q[0].len();
         for (c, y) in q.into_iter().enumerate() {
-            final_update(unit, y, &self.acc_q[c][..len], &self.p[c][..len], h6);
+            final_update(vector_unit, y, &self.acc_q[c][..len], &self.p[c][..len], h6);
         }
         for (c, (y, a)) in p.into_iter().zip(a.a()).enumerate() {
-            final_update(unit, y, &self.acc_p[c][..len], a, h6);
+            final_update(vector_unit, y, &self.acc_p[c][..len], a, h6);
         }
     }
 }

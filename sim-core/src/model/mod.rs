@@ -270,7 +270,7 @@ impl Model {
     /// Agents per chunk of parallel work: small when every agent sums over all the others, and
     /// smaller still for few agents, so that even N = 100 makes enough chunks (25) to share
     /// evenly between threads. It depends on the model only, never on the threads.
-    pub fn chunk(&self) -> usize {
+    pub(crate) fn chunk(&self) -> usize {
         let quadratic = self.spec.psi != 0.0 || matches!(self.spec.cooperation, Cooperation::Pairwise(_));
         if quadratic {
             (self.spec.n / 64).clamp(4, crate::parallel::PAIRWISE_CHUNK)
