@@ -15,7 +15,7 @@ use crate::model::{BlockOut, Model, Stage};
 use crate::parallel::{n_chunks, Exec};
 use crate::simd::CheckedUnit;
 use crate::state::State;
-use crate::vectors::Vectors;
+use crate::vectors::{Slices, Vectors};
 use std::ops::Range;
 
 /// Agents per [`Block`] (a multiple of [`KINETIC_LANES`]): long enough for the vector loop,
@@ -62,18 +62,18 @@ pub(crate) fn combine_kinetic<'a>(chunks: impl IntoIterator<Item = &'a f64>) -> 
     total
 }
 
-/// A sum of vectors within a chunk: index order, per component.
+/// A sum of vectors within a chunk: index order, per component. The three components' chains
+/// are independent, so adding a whole vector at a time runs them side by side.
 #[derive(Default)]
 pub(crate) struct OrderedSum([f64; 3]);
 
 impl OrderedSum {
-    /// Adds the next values of component `c`, in index order.
+    /// Adds the next vector, `(x, y, z)`.
     #[inline(always)]
-    pub(crate) fn add(&mut self, c: usize, values: impl Iterator<Item = f64>) {
-        let s = &mut self.0[c];
-        for x in values {
-            *s += x;
-        }
+    pub(crate) fn add(&mut self, x: f64, y: f64, z: f64) {
+        self.0[0] += x;
+        self.0[1] += y;
+        self.0[2] += z;
     }
 
     /// The sum as a vector.
@@ -91,16 +91,19 @@ pub(crate) fn combine_chunk_sums<'a>(sums: impl IntoIterator<Item = &'a Vec3>) -
     total
 }
 
-/// The sum of the vectors: [`OrderedSum`] per chunk, combined in chunk order.
+/// The sum of one chunk's vectors in [`OrderedSum`]'s order.
+pub(crate) fn chunk_sum(v: Slices<'_>) -> Vec3 {
+    let mut sum = OrderedSum::default();
+    for j in 0..v.len() {
+        sum.add(v.x[j], v.y[j], v.z[j]);
+    }
+    sum.total()
+}
+
+/// The sum of the vectors: [`chunk_sum`] per chunk, combined in chunk order.
 fn chunked_sum(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec3 {
     let v = v.slices();
-    exec.map_ranges(chunk, v.len(), sums, |range| {
-        let mut sum = OrderedSum::default();
-        for (c, x) in v.range(range).components().into_iter().enumerate() {
-            sum.add(c, x.iter().copied());
-        }
-        sum.total()
-    });
+    exec.map_ranges(chunk, v.len(), sums, |range| chunk_sum(v.range(range)));
     combine_chunk_sums(&*sums)
 }
 
@@ -151,24 +154,41 @@ pub(crate) struct Scratch {
     pub(crate) directions: Vec<Vec3>,
     sums: Vec<Vec3>,
     pub(crate) kinetic: Vec<f64>,
+    /// Per chunk of a stage pass: the kinetic sum and the sum of the positions it wrote.
+    pub(crate) stage_sums: Vec<(f64, Vec3)>,
 }
 
 impl Scratch {
     /// Scratch for `n` agents in chunks of `chunk` (see [`Model::chunk`]).
     pub(crate) fn new(n: usize, chunk: usize) -> Self {
         let k = n_chunks(n, chunk);
-        Scratch { directions: vec![Vec3::zeros(); n], sums: vec![Vec3::zeros(); k], kinetic: vec![0.0; k] }
+        Scratch {
+            directions: vec![Vec3::zeros(); n],
+            sums: vec![Vec3::zeros(); k],
+            kinetic: vec![0.0; k],
+            stage_sums: vec![(0.0, Vec3::zeros()); k],
+        }
     }
 }
 
-/// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means (summed here,
-/// in chunks) and, for flocking on the sphere, the directions `q/|q|` (in `scratch`).
-pub(crate) fn prepare(model: &Model, u: &Vec3, y: &State, scratch: &mut Scratch, exec: &Exec) -> Stage {
+/// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means and, for
+/// flocking on the sphere, the directions `q/|q|` (in `scratch`). The sum of the positions is
+/// `positions` when the pass that wrote `y` took it ([`chunk_sum`] per chunk, combined in chunk
+/// order, as here), else it is summed here.
+pub(crate) fn prepare(
+    model: &Model,
+    u: &Vec3,
+    y: &State,
+    scratch: &mut Scratch,
+    positions: Option<Vec3>,
+    exec: &Exec,
+) -> Stage {
     debug_assert_eq!(y.n(), model.n());
     let mut stage = model.stage_frame(u, y);
     let Scratch { directions, sums, .. } = scratch;
     if model.spec().cooperation == crate::Cooperation::MeanField {
-        stage.set_mean_of_sum(model, chunked_sum(exec, model.chunk(), &y.q, sums));
+        let sum = positions.unwrap_or_else(|| chunked_sum(exec, model.chunk(), &y.q, sums));
+        stage.set_mean_of_sum(model, sum);
     }
     if model.needs_mean_velocity() {
         stage.set_mean_velocity_of_sum(model, chunked_sum(exec, model.chunk(), &y.p, sums));

@@ -4,12 +4,12 @@
 //! eight. Every model takes this schedule; [`Model::derivative`] is its first pass without the
 //! updates.
 
-use super::blocks::{combine_kinetic, for_blocks, prepare, Scratch};
+use super::blocks::{chunk_sum, combine_chunk_sums, combine_kinetic, for_blocks, prepare, Scratch};
 use super::updates::{final_update, small_final, small_stage, stage_update};
 use super::{ChunkHashes, Input, Rk4};
 use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
-use crate::model::{Model, Small};
+use crate::model::{Cooperation, Model, Small};
 use crate::parallel::{n_chunks, Exec};
 use crate::state::State;
 use crate::vectors::{SlicesMut, Vectors};
@@ -21,7 +21,8 @@ impl Rk4 {
         // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
         let u_half = input.at(t + half);
         let [a, b] = &mut self.inputs;
-        let mut pass = Pass { model, acc_q: &mut self.acc_q, acc_p: &mut self.acc_p, scratch: &mut self.scratch, exec };
+        let mut pass =
+            Pass { model, acc_q: &mut self.acc_q, acc_p: &mut self.acc_p, scratch: &mut self.scratch, exec, sum: None };
         let k1 = pass.stage(&input.at(t), y, y, a, half, true);
         small_stage(a, y, half, &k1);
         let k2 = pass.stage(&u_half, a, y, b, half, false);
@@ -60,7 +61,7 @@ impl Model {
     /// the model's chunk). Allocates nothing. The result does not depend on `exec`'s threads.
     fn derivative_into(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
         assert_eq!(scratch.kinetic.len(), n_chunks(self.n(), self.chunk()), "scratch of another shape");
-        let stage = prepare(self, u, y, scratch, exec);
+        let stage = prepare(self, u, y, scratch, None, exec);
         let Scratch { directions, kinetic, .. } = scratch;
         let directions: &[Vec3] = directions;
         let chunk = self.chunk();
@@ -88,43 +89,58 @@ struct Pass<'a> {
     acc_p: &'a mut Vectors,
     scratch: &'a mut Scratch,
     exec: &'a Exec,
+    /// The sum of the positions the last pass wrote (the next stage's input), for its mean.
+    sum: Option<Vec3>,
 }
 
 impl Pass<'_> {
-    /// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`.
+    /// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`, and the sum of
+    /// `next`'s positions for the next stage's mean, while they are in cache.
     fn stage(&mut self, u: &Vec3, input: &State, y: &State, next: &mut State, h: f64, first: bool) -> Small {
         let (model, exec) = (self.model, self.exec);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
-        let stage = prepare(model, u, input, scratch, exec);
-        let Scratch { directions, kinetic, .. } = scratch;
+        let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
+        let Scratch { directions, stage_sums, .. } = scratch;
         let directions: &[Vec3] = directions;
         let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
         let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
-        exec.map_chunks(chunk, parts, kinetic, |c, ((mut nq, mut np), (mut aq, mut ap))| {
+        let sum_next = model.spec().cooperation == Cooperation::MeanField;
+        exec.map_chunks(chunk, parts, stage_sums, |c, ((mut nq, mut np), (mut aq, mut ap))| {
             let base = c * chunk;
-            for_blocks(model, &stage, input, base..base + nq.len(), directions, vector_unit, |start, block, len| {
-                let (i, j) = (base + start, start..start + len);
-                let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
-                let yp = yp.range(i..i + len);
-                let (nq, np, aq, ap) =
-                    (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-                let dp = block.a();
-                for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
-                    stage_update(vector_unit, n, a, y, d, h, first);
-                }
-                for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
-                    stage_update(vector_unit, n, a, y, d, h, first);
-                }
-            })
+            let kinetic = for_blocks(
+                model,
+                &stage,
+                input,
+                base..base + nq.len(),
+                directions,
+                vector_unit,
+                |start, block, len| {
+                    let (i, j) = (base + start, start..start + len);
+                    let (dq, yq, yp) =
+                        (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
+                    let yp = yp.range(i..i + len);
+                    let (nq, np, aq, ap) =
+                        (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                    let dp = block.a();
+                    for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
+                        stage_update(vector_unit, n, a, y, d, h, first);
+                    }
+                    for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
+                        stage_update(vector_unit, n, a, y, d, h, first);
+                    }
+                },
+            );
+            (kinetic, if sum_next { chunk_sum(nq.as_slices()) } else { Vec3::zeros() })
         });
-        model.small_derivative(input, &stage, combine_kinetic(&*kinetic))
+        self.sum = sum_next.then(|| combine_chunk_sums(stage_sums.iter().map(|(_, s)| s)));
+        model.small_derivative(input, &stage, combine_kinetic(stage_sums.iter().map(|(k, _)| k)))
     }
 
     /// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place.
     fn last(&mut self, u: &Vec3, input: &State, y: &mut State, h6: f64, hashes: &mut ChunkHashes) -> Small {
         let (model, exec) = (self.model, self.exec);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
-        let stage = prepare(model, u, input, scratch, exec);
+        let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
         let Scratch { directions, kinetic, .. } = scratch;
         let directions: &[Vec3] = directions;
         let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);

@@ -111,11 +111,12 @@ pub(crate) fn step(
 
     // Pass 0: q̄_1 = mean(q), q̄_2 = mean(q + p h/2).
     exec.map_ranges(chunk, n, &mut partials.sums, |range| {
-        let (q, p) = (yq.range(range.clone()), yp.range(range));
+        let q = yq.range(range.clone());
+        let p = yp.range(range).range(0..q.len());
         let (mut s1, mut s2) = (OrderedSum::default(), OrderedSum::default());
-        for (c, (q, p)) in q.components().into_iter().zip(p.components()).enumerate() {
-            s1.add(c, q.iter().copied());
-            s2.add(c, q.iter().zip(p).map(|(q, p)| q + p * half));
+        for j in 0..q.len() {
+            s1.add(q.x[j], q.y[j], q.z[j]);
+            s2.add(q.x[j] + p.x[j] * half, q.y[j] + p.y[j] * half, q.z[j] + p.z[j] * half);
         }
         [s1.total(), s2.total()]
     });
@@ -133,12 +134,8 @@ pub(crate) fn step(
             let block_range = start..(start + BLOCK).min(range.end);
             let (q, p) = (yq.range(block_range.clone()), yp.range(block_range));
             model.local_block(s1, q, p, vector_unit, block.fill(q.len()));
-            for (c, (q, (p, a))) in
-                q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
-            {
-                // q + p_2 h/2 with p_2 = p + a_1 h/2.
-                sum.add(c, (0..q.len()).map(|j| q[j] + (p[j] + a[j] * half) * half));
-            }
+            // q + p_2 h/2 with p_2 = p + a_1 h/2.
+            sum_of_next(&mut sum, q, p, block.a(), half, half);
         }
         sum.total()
     });
@@ -156,12 +153,8 @@ pub(crate) fn step(
             model.local_block(s1, q, p, vector_unit, block.fill(len));
             local.first_stage(vector_unit, q, p, &block, half);
             model.local_block(s2, local.q(len), local.p(len), vector_unit, block.fill(len));
-            for (c, (q, (p, a))) in
-                q.components().into_iter().zip(p.components().into_iter().zip(block.a())).enumerate()
-            {
-                // q + p_3 h with p_3 = p + a_2 h/2.
-                sum.add(c, (0..len).map(|j| q[j] + (p[j] + a[j] * half) * dt));
-            }
+            // q + p_3 h with p_3 = p + a_2 h/2.
+            sum_of_next(&mut sum, q, p, block.a(), half, dt);
         }
         sum.total()
     });
@@ -201,6 +194,22 @@ pub(crate) fn step(
         for (h, (_, x)) in hashes.iter_mut().zip(&partials.finals) {
             *h = *x;
         }
+    }
+}
+
+/// Adds the block's `q + (p + a·h_p)·h_q` to `sum`, agent by agent (the three components' chains
+/// side by side).
+#[inline(always)]
+fn sum_of_next(sum: &mut OrderedSum, q: Slices<'_>, p: Slices<'_>, a: [&[f64]; 3], h_p: f64, h_q: f64) {
+    let n = q.len();
+    let (p, [ax, ay, az]) = (p.range(0..n), a);
+    let (ax, ay, az) = (&ax[..n], &ay[..n], &az[..n]);
+    for j in 0..n {
+        sum.add(
+            q.x[j] + (p.x[j] + ax[j] * h_p) * h_q,
+            q.y[j] + (p.y[j] + ay[j] * h_p) * h_q,
+            q.z[j] + (p.z[j] + az[j] * h_p) * h_q,
+        );
     }
 }
 
