@@ -3,7 +3,7 @@
 that both write the same final states bit for bit (the contract every optimisation must keep).
 
     python3 peers/ab_core.py A_BINARY B_BINARY [--sizes 10000,100000,1000000] [--threads 1,2] \
-        [--repeat 5] [--schedule auto] [--agent-steps 4e7] [--idle-gate S]
+        [--repeat 5] [--schedule auto] [--agent-steps 4e7] [--idle-gate S] [--set KEY=VALUE ...]
 
 Rates are agent-steps per second of `sim-server run`'s own integration figure (wall time); with
 1 thread also by CPU time (the process's minus that of a 0-step run), which a busy neighbour
@@ -28,9 +28,13 @@ def busy(window=0.5):
     return 1.0 - (i1 - i0) / max(1, t1 - t0)
 
 
+SETS = []  # extra scenario overrides (--set), the same for A and B
+
+
 def run(binary, n, steps, threads, init, schedule, out=None):
     until = steps * 0.01
-    cmd = [binary, "run", "--scenario", "large-random", "--set", f"random.n={n}", "--until", repr(until),
+    sets = [x for kv in SETS for x in ("--set", kv)]
+    cmd = [binary, "run", "--scenario", "large-random", *sets, "--set", f"random.n={n}", "--until", repr(until),
            "--set", f"every={max(until, 0.01)!r}", "--threads", str(threads), "--quiet", "--init", init,
            "--schedule", schedule] + (["--states", out] if out else [])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -51,13 +55,18 @@ def main():
     ap.add_argument("--schedule", default="auto")
     ap.add_argument("--agent-steps", type=float, default=4e7)
     ap.add_argument("--idle-gate", type=float, default=0.0, metavar="S")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario override for both binaries, e.g. kernel=cucker-smale (repeatable)")
     args = ap.parse_args()
-    print(f"# A = {args.a}\n# B = {args.b}\n# schedule {args.schedule}, load {os.getloadavg()[0]:.2f}")
+    SETS.extend(args.set)
+    print(f"# A = {args.a}\n# B = {args.b}\n# schedule {args.schedule}, sets {args.set}, "
+          f"load {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as tmp:
         for n in map(int, args.sizes.split(",")):
             steps = int(max(10, min(2000, round(args.agent_steps / n))))
             init = os.path.join(tmp, "init.csv")
-            subprocess.run([args.a, "run", "--scenario", "large-random", "--set", f"random.n={n}", "--until", "0",
+            subprocess.run([args.a, "run", "--scenario", "large-random", *[x for kv in SETS for x in ("--set", kv)],
+                            "--set", f"random.n={n}", "--until", "0",
                             "--set", "every=0.01", "--quiet", "--states", init], check=True, capture_output=True)
             setup = {k: statistics.median(run(b, n, 0, 1, init, args.schedule)[1] for _ in range(3))
                      for k, b in (("A", args.a), ("B", args.b))}
