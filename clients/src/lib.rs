@@ -457,7 +457,7 @@ impl Connection {
 
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned.
     pub fn next_snapshot(&mut self, timeout: Duration) -> Result<Snapshot, ClientError> {
-        let start = Instant::now();
+        let (start, mut turns) = (Instant::now(), 0u32);
         loop {
             let mut newest: Option<Snapshot> = None;
             while let Some(sample) = self.ports.snapshots.receive().map_err(ipc("receive snapshot"))? {
@@ -491,7 +491,7 @@ impl Connection {
                 .ok_or(ClientError::Timeout { what: "snapshot", waited: timeout })?;
             terminated()?;
             if self.wait.spins_after(start.elapsed()) {
-                std::hint::spin_loop();
+                sim_protocol::wait::spin_turn(&mut turns);
                 continue;
             }
             match self.ports.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {

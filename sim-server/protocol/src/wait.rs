@@ -44,6 +44,24 @@ impl WaitStrategy {
     }
 }
 
+/// One turn of a spinning wait: a CPU pause, and every [`YIELD_EVERY`] turns a `sched_yield`.
+/// The yield costs about a µs when the core has nothing else to run, and when it has (the peer
+/// process put on the same core by a busy host) it lets the peer run now instead of when the spin
+/// budget or the scheduler's time slice runs out: measured with a hybrid:200 server and client
+/// sharing a core, every step took the whole 200 µs budget (p50 210 µs, `sim-latency`).
+#[inline]
+pub fn spin_turn(turns: &mut u32) {
+    *turns = turns.wrapping_add(1);
+    if *turns % YIELD_EVERY == 0 {
+        std::thread::yield_now();
+    } else {
+        std::hint::spin_loop();
+    }
+}
+
+/// Spin turns between two yields of [`spin_turn`] (a few µs of spinning).
+pub const YIELD_EVERY: u32 = 64;
+
 impl std::fmt::Display for WaitStrategy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -184,6 +184,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     let mut housekeeping = Instant::now();
     // Since when the loop has had nothing to do (for the spin of `--wait hybrid`).
     let mut idle_since: Option<Instant> = None;
+    let mut spin_turns = 0u32;
     while m.exit().is_none() {
         // Only SIGINT and SIGTERM end the server; any other signal merely interrupted a wait.
         if let Some(signal) = sim_protocol::signals::termination() {
@@ -218,7 +219,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
                         }
                         cleanup_dead(io.ports);
                     }
-                    std::hint::spin_loop();
+                    sim_protocol::wait::spin_turn(&mut spin_turns);
                     continue;
                 }
                 if timeout < PRECISE_SLEEP {
