@@ -299,6 +299,11 @@ impl Connection {
         };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
+        // A server always answers `info`; a refusal comes from a gateway whose server across
+        // the link did not answer (PROTOCOL.md, section 3.6).
+        if info.ok != 1 {
+            return Err(ClientError::Refused { request: "info".into(), message: info.message() });
+        }
         if info.protocol_hash != sim_protocol::protocol_hash() || info.schema != sim_protocol::SCHEMA_VERSION {
             return Err(ClientError::Incompatible {
                 server: info.protocol_hash,

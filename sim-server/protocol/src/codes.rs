@@ -80,6 +80,9 @@ wire_enum! {
         Join = 13 => "join", "join lockstep: deadline arg ms, timeout policy",
         /// Leave lockstep (the client stays registered).
         Leave = 14 => "leave", "leave lockstep",
+        /// Publish the whole snapshot on `snapshot-thin` every `arg` steps (0: stop), for
+        /// readers across a gateway.
+        ThinEvery = 15 => "thin-every", "publish a snapshot on snapshot-thin every arg steps (0: stop)",
     }
 }
 

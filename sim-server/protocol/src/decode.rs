@@ -107,6 +107,11 @@ pub enum Request {
         /// The client.
         client: u64,
     },
+    /// [`ControlKind::ThinEvery`].
+    ThinEvery {
+        /// Publish on `snapshot-thin` every this many steps; 0 stops it.
+        every: u64,
+    },
 }
 
 /// Why a control request cannot be decoded.
@@ -187,6 +192,7 @@ impl ControlRequest {
                 Request::Join { client, deadline_ms: self.arg, policy }
             }
             ControlKind::Leave => Request::Leave { client: self.client_id },
+            ControlKind::ThinEvery => Request::ThinEvery { every: self.arg },
         })
     }
 }

@@ -186,6 +186,8 @@ pub fn types() -> Vec<TypeLayout> {
         RunInfo::layout(),
         RunStatus::layout(),
         ControlResponse::layout(),
+        Summary::layout(),
+        RelayTag::layout(),
     ]
 }
 

@@ -25,6 +25,9 @@
 //! | `acks` | publish-subscribe | [`CommandAck`] | the server, one per command |
 //! | `control` | request-response | [`ControlRequest`] → [`ControlResponse`] | clients ask, the server answers |
 //! | `wake` | event | — | clients, after a command or request, so a waiting server wakes |
+//! | `summary` | publish-subscribe, history 1 | [`Summary`] | the server, every step while read |
+//! | `snapshot-thin` | publish-subscribe, history 1 | as `snapshot` | the server, every K steps after `thin-every K` |
+//! | `control-relay/requests`, `…/responses` | publish-subscribe | [`ControlRequest`], [`ControlResponse`] + [`RelayTag`] | `sim-gateway`s, carrying `control` between hosts |
 
 pub mod codes;
 pub mod decode;

@@ -1,7 +1,7 @@
 //! Service names, the builders every side uses (so QoS can never disagree), publishing, and
 //! the clock shared by every process of a host.
 
-use crate::{AgentState, CommandAck, ControlRequest, ControlResponse, SnapshotHeader, TargetCommand};
+use crate::{AgentState, CommandAck, ControlRequest, ControlResponse, RelayTag, SnapshotHeader, Summary, TargetCommand};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
@@ -84,15 +84,26 @@ impl Instance {
         ServiceName::new(&s).map_err(|e| BadName(format!("service name `{s}`: {e:?}")))
     }
 
-    /// Whether a live `sim-server` node exists in this prefix: a killed server's services stay
+    /// Whether this instance's server can be reached from this prefix: a live node named
+    /// `sim-server-<instance>` (the server, on this host) or `sim-server-<instance>/via-gateway`
+    /// (a `sim-gateway` whose server on another host answers). A killed server's services stay
     /// in shared memory until the next server cleans them, and a client that opened those would
     /// wait for an answer that never comes.
     pub fn server_alive(&self) -> bool {
+        self.node_alive(&[&self.server_node(), &self.gateway_presence_node()])
+    }
+
+    /// Whether the server itself runs on this host (a live `sim-server-<instance>` node).
+    pub fn local_server_alive(&self) -> bool {
+        self.node_alive(&[&self.server_node()])
+    }
+
+    fn node_alive(&self, names: &[&str]) -> bool {
         use iceoryx2::node::NodeView;
         let mut alive = false;
         let _ = Node::<ipc::Service>::list(&self.config, |state| {
             if let NodeState::Alive(view) = state {
-                if view.details().as_ref().is_some_and(|d| d.name().as_str() == self.server_node()) {
+                if view.details().as_ref().is_some_and(|d| names.contains(&d.name().as_str())) {
                     alive = true;
                     return CallbackProgression::Stop;
                 }
@@ -106,6 +117,13 @@ impl Instance {
     /// [`Instance::server_alive`]).
     pub fn server_node(&self) -> String {
         format!("sim-server-{}", self.name)
+    }
+
+    /// The node a gateway on a clients' host holds while the server across it answers, so that
+    /// clients there find the server alive, and find it gone when it stops answering (an
+    /// instance name has no `/`, so no server's node can have this name).
+    pub fn gateway_presence_node(&self) -> String {
+        format!("sim-server-{}/via-gateway", self.name)
     }
 
     /// A node of this instance's config.
@@ -234,7 +252,7 @@ pub fn snapshot_service(
         .service_builder(&instance.service_name("snapshot")?)
         .publish_subscribe::<[AgentState]>()
         .user_header::<SnapshotHeader>()
-        .max_publishers(1)
+        .max_publishers(WRITERS)
         .history_size(1)
         .subscriber_max_borrowed_samples(1)
         .enable_safe_overflow(true);
@@ -247,6 +265,11 @@ pub fn snapshot_service(
         Side::Client => builder.open()?,
     })
 }
+
+/// Publishers of a service the server writes: the server and a gateway's link, which holds a
+/// publisher on every service it bridges (it publishes only what it receives from the other
+/// host, which never happens for these on the server's host).
+pub const WRITERS: usize = 2;
 
 /// The queue depth of commands and acks per subscriber.
 pub const COMMAND_QUEUE: usize = 256;
@@ -270,6 +293,91 @@ pub fn command_service(
     })
 }
 
+/// The summary service (the light stream for remote readers): a [`Summary`] of every step,
+/// published while the service has a subscriber. History 1 (a late reader gets the newest at
+/// once) and a queue of [`COMMAND_QUEUE`], so a recorder across a gateway reads every step.
+pub fn summary_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    side: Side,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, Summary, ()>, ServiceError> {
+    let builder = node
+        .service_builder(&instance.service_name("summary")?)
+        .publish_subscribe::<Summary>()
+        .max_publishers(WRITERS)
+        .history_size(1)
+        .enable_safe_overflow(true);
+    Ok(match side {
+        Side::Server(limits) => builder
+            .max_subscribers(limits.clients())
+            .subscriber_max_buffer_size(COMMAND_QUEUE)
+            .max_nodes(limits.nodes())
+            .open_or_create()?,
+        Side::Client => builder.open()?,
+    })
+}
+
+/// Subscribers of `snapshot-thin`: a gateway's link on each host and a reader or two. Few, since
+/// each reserves memory for two whole snapshots.
+pub const THIN_SUBSCRIBERS: usize = 4;
+
+/// The thinned snapshot service: the whole snapshot (header and agents, as on `snapshot`), every
+/// K steps after a `thin-every K` request, for readers across a gateway that cannot take 48 MB a
+/// step. History 1, newest only.
+pub fn thin_snapshot_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    side: Side,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>, ServiceError> {
+    let builder = node
+        .service_builder(&instance.service_name("snapshot-thin")?)
+        .publish_subscribe::<[AgentState]>()
+        .user_header::<SnapshotHeader>()
+        .max_publishers(WRITERS)
+        .history_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true);
+    Ok(match side {
+        Side::Server(limits) => builder
+            .max_subscribers(THIN_SUBSCRIBERS)
+            .subscriber_max_buffer_size(1)
+            .max_nodes(limits.nodes())
+            .open_or_create()?,
+        Side::Client => builder.open()?,
+    })
+}
+
+/// The two relay services of the control bridge: control requests from the gateway of a
+/// clients' host (`control-relay/requests`) and the answers of the server's host
+/// (`control-relay/responses`), each tagged with a [`RelayTag`]. Both gateways create them
+/// alike (there is no server side): one publisher a host, the links' own ports beside.
+pub fn relay_request_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, ControlRequest, RelayTag>, ServiceError> {
+    Ok(relay_builder(node, instance, "control-relay/requests")?.publish_subscribe::<ControlRequest>().user_header::<RelayTag>().max_publishers(RELAY_PORTS).max_subscribers(RELAY_PORTS).history_size(0).subscriber_max_buffer_size(COMMAND_QUEUE).enable_safe_overflow(true).open_or_create()?)
+}
+
+/// See [`relay_request_service`].
+pub fn relay_response_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, ControlResponse, RelayTag>, ServiceError> {
+    Ok(relay_builder(node, instance, "control-relay/responses")?.publish_subscribe::<ControlResponse>().user_header::<RelayTag>().max_publishers(RELAY_PORTS).max_subscribers(RELAY_PORTS).history_size(0).subscriber_max_buffer_size(COMMAND_QUEUE).enable_safe_overflow(true).open_or_create()?)
+}
+
+/// Publishers and subscribers of a relay service on one host: its gateway and its gateway's
+/// link (with a spare).
+const RELAY_PORTS: usize = 3;
+
+fn relay_builder(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    leaf: &str,
+) -> Result<iceoryx2::service::builder::Builder<ipc::Service>, ServiceError> {
+    Ok(node.service_builder(&instance.service_name(leaf)?))
+}
+
 /// The acknowledgement service: the server publishes, clients filter by their id.
 pub fn ack_service(
     node: &Node<ipc::Service>,
@@ -279,7 +387,7 @@ pub fn ack_service(
     let builder = node
         .service_builder(&instance.service_name("acks")?)
         .publish_subscribe::<CommandAck>()
-        .max_publishers(1)
+        .max_publishers(WRITERS)
         .history_size(0)
         .subscriber_max_buffer_size(COMMAND_QUEUE)
         .enable_safe_overflow(true);

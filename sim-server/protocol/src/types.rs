@@ -339,6 +339,41 @@ impl ControlResponse {
     }
 }
 
+wire_struct! {
+    "spheretrack::Summary",
+    /// The light stream for remote readers (service `summary`): a snapshot's header and the
+    /// metrics of its state, without the agents (PROTOCOL.md, section 3.6).
+    #[derive(Debug, Default)]
+    pub struct Summary {
+        /// The header of the snapshot of this step (`n` agents, not sent).
+        pub header: SnapshotHeader,
+        /// `d = max_i |q_i - q_γ|`.
+        pub d: f64,
+        /// `d_p = max_i |p_i - p_γ|`.
+        pub d_p: f64,
+        /// The energy E of Section 5.1.
+        pub energy: f64,
+        /// `max_i ||q_i| - 1|`, agents and target.
+        pub norm_drift: f64,
+        /// `max_i |<q_i, p_i>|`, agents and target.
+        pub tangent_drift: f64,
+    }
+}
+
+wire_struct! {
+    "spheretrack::RelayTag",
+    /// The user header of a control request or response that two gateways carry between hosts
+    /// (services `control-relay/requests` and `control-relay/responses`): which gateway asked,
+    /// and its number for the request, echoed in the response.
+    #[derive(Debug, Default, Eq)]
+    pub struct RelayTag {
+        /// The asking gateway (random per process, ≠ 0); each reads only its own responses.
+        pub gateway: u64,
+        /// The gateway's number for the request.
+        pub id: u64,
+    }
+}
+
 const _: () = {
     // The literal array lengths above are the constants (literals keep the layout table legible).
     assert!(TEXT_LEN == 192 && NAME_LEN == 64 && MAX_SOURCES == 8);

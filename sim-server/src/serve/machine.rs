@@ -121,6 +121,8 @@ pub(crate) struct Machine {
     pub(super) queue: CommandQueue,
     pub(super) epoch: u64,
     pub(super) overruns: u64,
+    /// Publish on `snapshot-thin` every this many steps (0: never), set by `thin-every`.
+    pub(super) thin_every: u64,
     last_applied: [LastApplied; MAX_SOURCES],
     /// Whether lockstep has had its `min_participants` once (evictions then never stall it).
     lockstep_started: bool,
@@ -154,6 +156,7 @@ impl Machine {
             queue: CommandQueue::default(),
             epoch: 0,
             overruns: 0,
+            thin_every: 0,
             last_applied: [LastApplied::default(); MAX_SOURCES],
             lockstep_started: false,
             anchor: (now, 0),
@@ -188,6 +191,11 @@ impl Machine {
             Run::Stopping(exit) => Some(exit),
             _ => None,
         }
+    }
+
+    /// Publish on `snapshot-thin` every this many steps (0: never).
+    pub(crate) fn thin_every(&self) -> u64 {
+        self.thin_every
     }
 
     /// Real-time steps that started more than one period late.

@@ -26,7 +26,7 @@ use anyhow::{bail, Result};
 use sim_core::Metrics;
 use sim_protocol::iceoryx2::port::update_connections::UpdateConnections;
 use sim_protocol::iceoryx2::prelude::*;
-use sim_protocol::{AgentState, Instance, Limits};
+use sim_protocol::{AgentState, Instance, Limits, SnapshotHeader, Summary};
 use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -385,10 +385,46 @@ impl Io<'_> {
             })
         };
         if let Err(e) = result {
-            self.publish_errors += 1;
-            if self.publish_errors.is_power_of_two() {
-                warn!("cannot publish snapshot {}: {e} ({} failures so far)", header.step, self.publish_errors);
+            self.publish_error(header.step, &e);
+        }
+        let thin_every = m.thin_every();
+        if thin_every > 0 && header.step % thin_every == 0 {
+            let result = self.ports.thin(n).map_err(|e| format!("{e:#}")).and_then(|thin| {
+                // SAFETY: as above, `export_agents` writes every slot.
+                unsafe {
+                    sim_protocol::publish_snapshot(thin, &self.ports.snapshot_event, header, n, |slots| {
+                        world.export_agents(slots, |_, q, p| {
+                            MaybeUninit::new(AgentState { q: (*q).into(), p: (*p).into() })
+                        })
+                    })
+                }
+            });
+            if let Err(e) = result {
+                self.publish_error(header.step, &e);
             }
+        }
+        // The metrics cost a pass over the agents: only while someone reads them (a gateway's
+        // link, on the server's host, as soon as it bridges the service).
+        if self.ports.summary_service.dynamic_config().number_of_subscribers() > 0 {
+            let metrics = Metrics::of(world.model().spec(), world.state());
+            let summary = Summary {
+                header: SnapshotHeader { publish_ns: sim_protocol::monotonic_ns(), ..header },
+                d: metrics.d,
+                d_p: metrics.d_p,
+                energy: metrics.energy,
+                norm_drift: metrics.norm_drift.max(metrics.target_norm_drift),
+                tangent_drift: metrics.tangent_drift.max(metrics.target_tangent_drift),
+            };
+            if let Err(e) = self.ports.summary.send_copy(summary) {
+                self.publish_error(header.step, &format!("summary: {e:?}"));
+            }
+        }
+    }
+
+    fn publish_error(&mut self, step: u64, e: &str) {
+        self.publish_errors += 1;
+        if self.publish_errors.is_power_of_two() {
+            warn!("cannot publish snapshot {step}: {e} ({} failures so far)", self.publish_errors);
         }
     }
 }

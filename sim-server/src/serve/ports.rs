@@ -7,8 +7,10 @@ use sim_protocol::iceoryx2::port::publisher::Publisher;
 use sim_protocol::iceoryx2::port::server::Server as RrServer;
 use sim_protocol::iceoryx2::port::subscriber::Subscriber;
 use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use sim_protocol::{
-    AgentState, CommandAck, ControlRequest, ControlResponse, Instance, Limits, Side, SnapshotHeader, TargetCommand,
+    AgentState, CommandAck, ControlRequest, ControlResponse, Instance, Limits, Side, SnapshotHeader, Summary,
+    TargetCommand,
 };
 use tracing::warn;
 
@@ -21,6 +23,13 @@ pub(super) struct Ports {
     pub(super) acks: Publisher<ipc::Service, CommandAck, ()>,
     pub(super) control: RrServer<ipc::Service, ControlRequest, (), ControlResponse, ()>,
     pub(super) wake: Listener<ipc::Service>,
+    /// The light stream: its service (to see whether anyone reads it) and publisher.
+    pub(super) summary_service: PortFactory<ipc::Service, Summary, ()>,
+    pub(super) summary: Publisher<ipc::Service, Summary, ()>,
+    /// `snapshot-thin`: its service, and its publisher once a `thin-every` asked for it (it
+    /// reserves memory for whole snapshots, so only then).
+    pub(super) thin_service: PortFactory<ipc::Service, [AgentState], SnapshotHeader>,
+    pub(super) thin: std::cell::OnceCell<Publisher<ipc::Service, [AgentState], SnapshotHeader>>,
 }
 
 fn ipc_err(what: &str) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> anyhow::Error + '_ {
@@ -69,7 +78,39 @@ impl Ports {
             .listener_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("wake listener: {e:?}"))?;
-        Ok(Ports { node, snapshots, snapshot_event, commands, acks, control, wake })
+        let summary_service = sim_protocol::summary_service(&node, instance, side).map_err(ipc_err("summary service"))?;
+        let summary =
+            summary_service.publisher_builder().create().map_err(|e| busy(format!("summary publisher: {e:?}")))?;
+        let thin_service =
+            sim_protocol::thin_snapshot_service(&node, instance, side).map_err(ipc_err("snapshot-thin service"))?;
+        Ok(Ports {
+            node,
+            snapshots,
+            snapshot_event,
+            commands,
+            acks,
+            control,
+            wake,
+            summary_service,
+            summary,
+            thin_service,
+            thin: std::cell::OnceCell::new(),
+        })
+    }
+
+    /// The `snapshot-thin` publisher, created on first use.
+    pub(super) fn thin(&self, n: usize) -> Result<&Publisher<ipc::Service, [AgentState], SnapshotHeader>> {
+        if let Some(p) = self.thin.get() {
+            return Ok(p);
+        }
+        let p = self
+            .thin_service
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| anyhow::anyhow!("snapshot-thin publisher: {e:?}"))?;
+        Ok(self.thin.get_or_init(|| p))
     }
 }
 

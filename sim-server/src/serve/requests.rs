@@ -125,6 +125,15 @@ impl Machine {
                 self.note(format!("lockstep client {client} left"));
                 format!("client {client} left lockstep")
             }
+            Request::ThinEvery { every } => {
+                // Not journaled as an input: what is published changes, never the state.
+                self.thin_every = every;
+                self.note(format!("snapshot-thin every {every} steps (0: off)"));
+                match every {
+                    0 => "snapshot-thin off".into(),
+                    k => format!("snapshot-thin every {k} steps"),
+                }
+            }
         })
     }
 

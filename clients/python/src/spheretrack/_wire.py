@@ -18,7 +18,7 @@ SCHEMA = 2
 
 #: The protocol hash PROTOCOL.md states for schema 2. :data:`PROTOCOL_HASH` is computed from the
 #: mirrors; a test checks that the two agree.
-SPEC_PROTOCOL_HASH = 0x1E7A34B36F84D8ED
+SPEC_PROTOCOL_HASH = 0x8AA21474D6EE009D
 
 TEXT_LEN = 192
 NAME_LEN = 64
@@ -187,6 +187,27 @@ class ControlResponse(_Wire):
     ]
 
 
+class Summary(_Wire):
+    """The light stream (service ``summary``): a snapshot's header and its state's metrics."""
+
+    _type_name_ = "spheretrack::Summary"
+    _fields_ = [
+        ("header", SnapshotHeader),
+        ("d", _f64),
+        ("d_p", _f64),
+        ("energy", _f64),
+        ("norm_drift", _f64),
+        ("tangent_drift", _f64),
+    ]
+
+
+class RelayTag(_Wire):
+    """The user header of a control request or response carried between two gateways."""
+
+    _type_name_ = "spheretrack::RelayTag"
+    _fields_ = [("gateway", _u64), ("id", _u64)]
+
+
 #: Every wire type, in the order of PROTOCOL.md section 4 (the order of the canonical layout).
 TYPES: tuple[type[_Wire], ...] = (
     AgentState,
@@ -198,6 +219,8 @@ TYPES: tuple[type[_Wire], ...] = (
     RunInfo,
     RunStatus,
     ControlResponse,
+    Summary,
+    RelayTag,
 )
 
 
@@ -283,6 +306,7 @@ class ControlKind(WireEnum):
     REGISTER = 12
     JOIN = 13
     LEAVE = 14
+    THIN_EVERY = 15
 
 
 class TimeoutPolicy(WireEnum):

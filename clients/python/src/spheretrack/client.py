@@ -61,9 +61,11 @@ DEFAULT_PREFIX = "iox2_"
 
 
 def server_node_names(instance: str) -> tuple[str, ...]:
-    """The node names a server of ``instance`` uses: ``sim-server-<instance>``, or ``sim-server``
-    (older builds). A client recognises the live server by them."""
-    return (f"sim-server-{instance}", "sim-server")
+    """The node names by which a client recognises the live server of ``instance``:
+    ``sim-server-<instance>`` (the server on this host), ``sim-server-<instance>/via-gateway``
+    (a ``sim-gateway`` whose server on another host answers, PROTOCOL.md section 3.1), or
+    ``sim-server`` (older builds)."""
+    return (f"sim-server-{instance}", f"sim-server-{instance}/via-gateway", "sim-server")
 
 
 # How often a long wait checks whether the server's process is still alive, in seconds.
