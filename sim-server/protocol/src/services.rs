@@ -1,7 +1,9 @@
 //! Service names, the builders every side uses (so QoS can never disagree), publishing, and
 //! the clock shared by every process of a host.
 
-use crate::{AgentState, CommandAck, ControlRequest, ControlResponse, RelayTag, SnapshotHeader, Summary, TargetCommand};
+use crate::{
+    AgentState, CommandAck, ControlRequest, ControlResponse, RelayTag, SnapshotHeader, Summary, TargetCommand,
+};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
@@ -271,6 +273,10 @@ pub fn snapshot_service(
 /// host, which never happens for these on the server's host).
 pub const WRITERS: usize = 2;
 
+/// Subscribers of `commands`: the server, a gateway's link, and the gateway itself, which wakes
+/// the server when commands from another host arrive.
+pub const COMMAND_READERS: usize = 3;
+
 /// The queue depth of commands and acks per subscriber.
 pub const COMMAND_QUEUE: usize = 256;
 
@@ -283,7 +289,7 @@ pub fn command_service(
     let builder = node
         .service_builder(&instance.service_name("commands")?)
         .publish_subscribe::<TargetCommand>()
-        .max_subscribers(2)
+        .max_subscribers(COMMAND_READERS)
         .history_size(0)
         .subscriber_max_buffer_size(COMMAND_QUEUE)
         .enable_safe_overflow(true);
@@ -355,7 +361,15 @@ pub fn relay_request_service(
     node: &Node<ipc::Service>,
     instance: &Instance,
 ) -> Result<publish_subscribe::PortFactory<ipc::Service, ControlRequest, RelayTag>, ServiceError> {
-    Ok(relay_builder(node, instance, "control-relay/requests")?.publish_subscribe::<ControlRequest>().user_header::<RelayTag>().max_publishers(RELAY_PORTS).max_subscribers(RELAY_PORTS).history_size(0).subscriber_max_buffer_size(COMMAND_QUEUE).enable_safe_overflow(true).open_or_create()?)
+    Ok(relay_builder(node, instance, "control-relay/requests")?
+        .publish_subscribe::<ControlRequest>()
+        .user_header::<RelayTag>()
+        .max_publishers(RELAY_PORTS)
+        .max_subscribers(RELAY_PORTS)
+        .history_size(0)
+        .subscriber_max_buffer_size(COMMAND_QUEUE)
+        .enable_safe_overflow(true)
+        .open_or_create()?)
 }
 
 /// See [`relay_request_service`].
@@ -363,7 +377,15 @@ pub fn relay_response_service(
     node: &Node<ipc::Service>,
     instance: &Instance,
 ) -> Result<publish_subscribe::PortFactory<ipc::Service, ControlResponse, RelayTag>, ServiceError> {
-    Ok(relay_builder(node, instance, "control-relay/responses")?.publish_subscribe::<ControlResponse>().user_header::<RelayTag>().max_publishers(RELAY_PORTS).max_subscribers(RELAY_PORTS).history_size(0).subscriber_max_buffer_size(COMMAND_QUEUE).enable_safe_overflow(true).open_or_create()?)
+    Ok(relay_builder(node, instance, "control-relay/responses")?
+        .publish_subscribe::<ControlResponse>()
+        .user_header::<RelayTag>()
+        .max_publishers(RELAY_PORTS)
+        .max_subscribers(RELAY_PORTS)
+        .history_size(0)
+        .subscriber_max_buffer_size(COMMAND_QUEUE)
+        .enable_safe_overflow(true)
+        .open_or_create()?)
 }
 
 /// Publishers and subscribers of a relay service on one host: its gateway and its gateway's

@@ -110,10 +110,12 @@ impl Machine {
                 if let Some(c) = self.clients.get_mut(client) {
                     c.last_seq = None;
                 }
+                self.publish_again();
                 format!("client {client} registered")
             }
             Request::Join { client, deadline_ms, policy } => {
                 self.join(client, deadline_ms, policy);
+                self.publish_again();
                 self.note(format!("lockstep client {client} joined (deadline {deadline_ms} ms, policy {policy})"));
                 format!("client {client} joined lockstep")
             }
@@ -135,6 +137,15 @@ impl Machine {
                 }
             }
         })
+    }
+
+    /// Publishes the current step once more for a client that just registered or joined: a
+    /// client behind a gateway subscribed to a link that relays only what is published after it
+    /// connected, so iceoryx2's history does not reach it, and a lockstep server waiting for it
+    /// would otherwise never publish the step it waits on (PROTOCOL.md, sections 3.6 and 6).
+    /// Readers that had it see the same (epoch, step) again and skip it.
+    fn publish_again(&mut self) {
+        self.publish_now();
     }
 
     fn run_to(&mut self, step: u64, now: Instant) {

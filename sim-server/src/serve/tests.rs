@@ -371,3 +371,16 @@ fn the_run_information_names_the_model() {
     assert_eq!(info.scenario(), "paper-complete-exact");
     assert_eq!(info.snapshot_bytes, Limits::default().snapshot_bytes(6));
 }
+
+#[test]
+fn register_and_join_publish_the_current_step_again() {
+    // A client behind a gateway gets the step the server waits on only if it is published again.
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.drain();
+    let published = |s: &Sut| s.effects.iter().filter(|e| matches!(e, Effect::Publish { .. })).count();
+    let before = published(&s);
+    s.register(1);
+    assert_eq!(published(&s), before + 1, "register publishes again");
+    s.join(2, 500, TimeoutPolicy::Hold);
+    assert_eq!(published(&s), before + 2, "join publishes again");
+}
