@@ -1,0 +1,322 @@
+//! The gateway on a host of clients: it creates the instance's services there with the
+//! server's sizes, serves `control` by forwarding each request over `control-relay/requests`,
+//! and holds the node `sim-server-<instance>/via-gateway` while the server across the link
+//! answers, so that clients find the server alive exactly when it can answer them.
+
+use crate::history::History;
+use crate::relay::{self, ClientRelay};
+use crate::{Busy, Timing};
+use anyhow::Result;
+use sim_protocol::iceoryx2::active_request::ActiveRequest;
+use sim_protocol::iceoryx2::port::notifier::Notifier;
+use sim_protocol::iceoryx2::port::server::Server;
+use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use sim_protocol::{
+    AgentState, CommandAck, ControlKind, ControlRequest, ControlResponse, Instance, Limits, RelayTag, Side,
+    SnapshotHeader, Summary, TargetCommand,
+};
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+
+/// How often the gateway asks the server across the link for `info`, its heartbeat.
+const PROBE: Duration = Duration::from_millis(250);
+/// How long after creating the services the gateway waits before clients may find the server:
+/// the link bridges them at its next discovery (every 100 ms) and the other host learns of the
+/// bridge a network round trip later. A client that connected sooner would miss what is
+/// published meanwhile (the link relays no history).
+const SETTLE: Duration = Duration::from_millis(500);
+
+/// The instance's services on this host, created with the server's sizes. The link carries
+/// them because another node than its own (this gateway's) holds them.
+struct Services {
+    snapshot: publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>,
+    _thin: publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>,
+    _summary: publish_subscribe::PortFactory<ipc::Service, Summary, ()>,
+    _commands: publish_subscribe::PortFactory<ipc::Service, TargetCommand, ()>,
+    _acks: publish_subscribe::PortFactory<ipc::Service, CommandAck, ()>,
+    _wake: event::PortFactory<ipc::Service>,
+    _snapshot_events: event::PortFactory<ipc::Service>,
+    _control: request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+}
+
+/// What the gateway serves once it knows the server's sizes.
+struct Served {
+    limits: Limits,
+    /// When the services were created (see [`SETTLE`]).
+    since: Instant,
+    /// `control` for this host's clients.
+    control: Server<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    /// Wakes this host's readers after a snapshot from the other host was ingested.
+    snapshot_event: Notifier<ipc::Service>,
+    /// The newest snapshot for subscribers that connect while none comes.
+    history: History,
+    services: Services,
+}
+
+/// A local client's request, forwarded and not answered yet.
+struct Forwarded {
+    id: u64,
+    active: ActiveRequest<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    since: Instant,
+}
+
+/// The client role's state.
+pub(crate) struct ClientHost {
+    gateway: u64,
+    next_id: u64,
+    relay: ClientRelay,
+    timing: Timing,
+    served: Option<Served>,
+    /// The node `sim-server-<instance>/via-gateway`, held while the server answers.
+    presence: Option<Node<ipc::Service>>,
+    /// The heartbeat in flight: its id and when it left.
+    probe: Option<(u64, Instant)>,
+    last_probe: Option<Instant>,
+    /// When the server last answered (any request, carried out or refused by the server).
+    last_answer: Option<Instant>,
+    /// The server's sizes from its last `info`.
+    limits: Option<Limits>,
+    forwarded: Vec<Forwarded>,
+    /// The last set-up failure, logged once.
+    setup_error: Option<String>,
+}
+
+impl ClientHost {
+    /// Opens the relay topics; the instance's services follow once the server answers.
+    pub(crate) fn new(instance: &Instance, node: &Node<ipc::Service>, timing: Timing) -> Result<Self> {
+        Ok(ClientHost {
+            gateway: relay::gateway_id(),
+            next_id: 1,
+            relay: relay::client_relay(node, instance)?,
+            timing,
+            served: None,
+            presence: None,
+            probe: None,
+            last_probe: None,
+            last_answer: None,
+            limits: None,
+            forwarded: Vec::new(),
+            setup_error: None,
+        })
+    }
+
+    /// One turn: heartbeat, answers from the other host, this host's requests, timeouts.
+    pub(crate) fn tick(&mut self, instance: &Instance, node: &Node<ipc::Service>, now: Instant) -> Busy {
+        let mut busy = Busy::default();
+        self.take_answers(now);
+        if self.probe.is_some_and(|(_, sent)| now - sent > self.timing.request_timeout) {
+            self.probe = None;
+        }
+        if self.probe.is_none() && self.last_probe.is_none_or(|t| now - t >= PROBE) {
+            self.last_probe = Some(now);
+            let id = self.take_id();
+            if self.forward(id, ControlRequest::new(ControlKind::Info)) {
+                self.probe = Some((id, now));
+                busy.sent = true;
+            }
+        }
+        self.follow_server(instance, node, now);
+        busy.sent |= self.take_requests(instance, now);
+        self.expire(now);
+        if let Some(s) = &mut self.served {
+            s.history.tick(&s.services.snapshot);
+        }
+        busy
+    }
+
+    /// Wakes this host's readers again once data from the other host was ingested: the
+    /// relayed `snapshot` notification may have come before the snapshot.
+    pub(crate) fn after_ingest(&self) {
+        if let Some(s) = &self.served {
+            let _ = s.snapshot_event.notify();
+        }
+    }
+
+    fn alive(&self, now: Instant) -> bool {
+        self.last_answer.is_some_and(|t| now - t < self.timing.liveness)
+    }
+
+    fn take_id(&mut self) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        id
+    }
+
+    /// Publishes a request for the server's host; false if it could not be sent.
+    fn forward(&self, id: u64, request: ControlRequest) -> bool {
+        match self.relay.send(RelayTag { gateway: self.gateway, id }, request) {
+            Ok(()) => true,
+            Err(e) => {
+                warn!("cannot relay a control request: {e:#}");
+                false
+            }
+        }
+    }
+
+    /// Hands each answer to its client; the heartbeat's updates liveness and the sizes.
+    fn take_answers(&mut self, now: Instant) {
+        loop {
+            let (tag, resp) = match self.relay.receive() {
+                Ok(Some(m)) => m,
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("{e:#}");
+                    break;
+                }
+            };
+            if tag.gateway != self.gateway {
+                continue; // another clients' host's answer
+            }
+            // A refusal by the gateway over there (no server) has ok = 0 and no run info.
+            let from_server = resp.ok == 1 || resp.info.dt > 0.0;
+            if from_server {
+                self.last_answer = Some(now);
+            }
+            if self.probe.is_some_and(|(id, _)| id == tag.id) {
+                self.probe = None;
+                if from_server {
+                    self.limits = Some(Limits {
+                        max_subscribers: resp.info.max_subscribers as usize,
+                        snapshot_buffer: resp.info.snapshot_buffer as usize,
+                    });
+                } else {
+                    self.last_answer = None;
+                }
+                continue;
+            }
+            if let Some(i) = self.forwarded.iter().position(|f| f.id == tag.id) {
+                let f = self.forwarded.swap_remove(i);
+                if let Err(e) = f.active.send_copy(resp) {
+                    warn!("cannot answer a client (gone?): {e:?}");
+                }
+            }
+        }
+    }
+
+    /// Sets up the services once the server's sizes are known (again if they changed: a new
+    /// server), and holds the presence node exactly while the server answers.
+    fn follow_server(&mut self, instance: &Instance, node: &Node<ipc::Service>, now: Instant) {
+        let alive = self.alive(now);
+        if alive {
+            if let Some(limits) = self.limits {
+                if self.served.as_ref().is_none_or(|s| s.limits != limits) {
+                    // A server of other sizes: services of the old sizes that a client or the
+                    // link still holds refuse to open with the new ones; retried until released.
+                    self.served = None;
+                    self.presence = None;
+                    match serve(instance, node, limits) {
+                        Ok(s) => {
+                            self.served = Some(s);
+                            self.setup_error = None;
+                        }
+                        Err(e) => {
+                            let e = format!("{e:#}");
+                            if self.setup_error.as_ref() != Some(&e) {
+                                warn!(
+                                    "cannot set up the services of instance `{}` here (retrying): {e}",
+                                    instance.name
+                                );
+                                self.setup_error = Some(e);
+                            }
+                        }
+                    }
+                }
+            }
+            if self.served.as_ref().is_some_and(|s| now - s.since >= SETTLE) && self.presence.is_none() {
+                match instance.node(&instance.gateway_presence_node()) {
+                    Ok(n) => {
+                        info!("the server of instance `{}` answers across the link", instance.name);
+                        self.presence = Some(n);
+                    }
+                    Err(e) => warn!("cannot create the presence node: {e}"),
+                }
+            }
+        } else if self.presence.take().is_some() {
+            warn!(
+                "the server of instance `{}` has not answered for {} ms: clients here now find it gone",
+                instance.name,
+                self.timing.liveness.as_millis()
+            );
+        }
+    }
+
+    /// Forwards this host's requests, or refuses them at once while the server does not answer.
+    fn take_requests(&mut self, instance: &Instance, now: Instant) -> bool {
+        let alive = self.alive(now);
+        let mut sent = false;
+        loop {
+            let Some(served) = &self.served else { return sent };
+            let active = match served.control.receive() {
+                Ok(Some(a)) => a,
+                Ok(None) => return sent,
+                Err(e) => {
+                    warn!("cannot receive control requests: {e:?}");
+                    return sent;
+                }
+            };
+            if !alive {
+                let ms = self.timing.liveness.as_millis();
+                let why = format!(
+                    "the server of instance `{}` across the link has not answered for {ms} ms (sim-gateway on this host)",
+                    instance.name
+                );
+                let _ = active.send_copy(relay::refusal(&why));
+                continue;
+            }
+            let id = self.take_id();
+            if self.forward(id, *active.payload()) {
+                self.forwarded.push(Forwarded { id, active, since: now });
+                sent = true;
+            } else {
+                let _ = active.send_copy(relay::refusal("sim-gateway on this host cannot relay the request"));
+            }
+        }
+    }
+
+    /// Refuses the requests whose answer did not come in time: the client hears why, never
+    /// waits on.
+    fn expire(&mut self, now: Instant) {
+        let timeout = self.timing.request_timeout;
+        let mut i = 0;
+        while i < self.forwarded.len() {
+            if now - self.forwarded[i].since > timeout {
+                let f = self.forwarded.swap_remove(i);
+                let why = format!(
+                    "no answer from the server across the link within {} ms (sim-gateway on this host): the link or the server is down",
+                    timeout.as_millis()
+                );
+                let _ = f.active.send_copy(relay::refusal(&why));
+            } else {
+                i += 1;
+            }
+        }
+    }
+}
+
+/// Creates the instance's services on this host as the server creates them on its own, and the
+/// `control` server that forwards.
+fn serve(instance: &Instance, node: &Node<ipc::Service>, limits: Limits) -> Result<Served> {
+    let side = Side::Server(limits);
+    let e = |what: &'static str| move |e: sim_protocol::ServiceError| anyhow::anyhow!("{what}: {e}");
+    let services = Services {
+        snapshot: sim_protocol::snapshot_service(node, instance, side).map_err(e("snapshot"))?,
+        _thin: sim_protocol::thin_snapshot_service(node, instance, side).map_err(e("snapshot-thin"))?,
+        _summary: sim_protocol::summary_service(node, instance, side).map_err(e("summary"))?,
+        _commands: sim_protocol::command_service(node, instance, side).map_err(e("commands"))?,
+        _acks: sim_protocol::ack_service(node, instance, side).map_err(e("acks"))?,
+        _wake: sim_protocol::event_service(node, instance, "wake", side).map_err(e("wake"))?,
+        _snapshot_events: sim_protocol::event_service(node, instance, "snapshot", side).map_err(e("snapshot event"))?,
+        _control: sim_protocol::control_service(node, instance, side).map_err(e("control"))?,
+    };
+    let control = services._control.server_builder().create().map_err(|e| {
+        anyhow::anyhow!("control server: {e:?}; does a sim-server of this instance run on this host too?")
+    })?;
+    let snapshot_event = services
+        ._snapshot_events
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("snapshot notifier: {e:?}"))?;
+    let history = History::new(&services.snapshot)?;
+    Ok(Served { limits, since: Instant::now(), control, snapshot_event, history, services })
+}

@@ -1,0 +1,95 @@
+//! The embedded iceoryx2 link over a Zenoh carrier, restricted to one instance's services.
+
+use crate::Stream;
+use anyhow::Result;
+use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
+use iceoryx2_link::Link;
+use iceoryx2_link_tunnel::Tunnel;
+use sim_protocol::iceoryx2;
+use sim_protocol::iceoryx2::identifiers::UniqueNodeId;
+use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::iceoryx2::service::messaging_pattern::MessagingPattern;
+use sim_protocol::Instance;
+
+/// The link of one gateway.
+pub(crate) type GatewayLink = Link<ipc::Service, Tunnel<ZenohCarrier>>;
+
+/// Opens the Zenoh session and the link on a node of its own (the link skips what its own node
+/// publishes, so the gateway's relay ports must sit on another node to be carried).
+///
+/// The link bridges only services that a process of this host other than the link holds (those
+/// it exports, never mirrors it would create). Left alone, it would create the
+/// services the other host offers as mirrors with iceoryx2's default sizes (history 0, …): on a
+/// clients' host before the gateway learnt the server's sizes, on the server's host when its
+/// server died; clients could not open those, nor a new server. Every side creates its
+/// services itself instead (the server, or the gateway of a clients' host from `info`).
+pub(crate) fn open(instance: &Instance, zenoh: zenoh::Config, stream: Stream) -> Result<GatewayLink> {
+    let node = instance.node(&format!("sim-gateway/{}/link", instance.name)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let carrier = ZenohCarrier::create(zenoh)
+        .map_err(|e| anyhow::anyhow!("cannot open the Zenoh session: {e:?}; check --zenoh-config"))?;
+    let prefix = format!("spheretrack/{}/", instance.name);
+    let config = instance.config.clone();
+    let link_node = *node.id();
+    Ok(Link::new(node, Tunnel::new(carrier, &instance.config))
+        .with_filter(move |name| carried(&prefix, name, stream) && held_here(name, &config, &link_node)))
+}
+
+/// Whether a live node of this host other than the link's holds a port on every service of this
+/// name (`snapshot` is a publish-subscribe and an event service; `wake` an event; the others
+/// publish-subscribe): the services are this host's own, to export. Both patterns of `snapshot`
+/// are asked for, because the filter sees names only and the link would otherwise mirror the
+/// one that is missing.
+fn held_here(name: &ServiceName, config: &Config, link_node: &UniqueNodeId) -> bool {
+    use iceoryx2::node::NodeView;
+    let patterns: &[MessagingPattern] = match name.as_str().rsplit('/').next() {
+        Some("snapshot") => &[MessagingPattern::PublishSubscribe, MessagingPattern::Event],
+        Some("wake") => &[MessagingPattern::Event],
+        _ => &[MessagingPattern::PublishSubscribe],
+    };
+    patterns.iter().all(|&pattern| {
+        let Ok(Some(details)) = <ipc::Service as iceoryx2::service::Service>::details(name, config, pattern) else {
+            return false;
+        };
+        details.dynamic_details.as_ref().is_some_and(|d| {
+            d.nodes.iter().any(|n| matches!(n, iceoryx2::node::NodeState::Alive(view) if view.id() != link_node))
+        })
+    })
+}
+
+/// Whether the link carries the service `name`: this instance's services but `control` (the
+/// relay carries it, the link cannot) and, on a light stream, the full `snapshot` (the filter
+/// sees names only, so its event goes too: the gateway wakes the readers itself).
+fn carried(prefix: &str, name: &ServiceName, stream: Stream) -> bool {
+    let Some(leaf) = name.as_str().strip_prefix(prefix) else { return false };
+    match leaf {
+        "control" => false,
+        "snapshot" => stream == Stream::Full,
+        _ => true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn carried_leaf(full: &str, stream: Stream) -> bool {
+        carried("spheretrack/a/", &ServiceName::new(full).expect("a valid name"), stream)
+    }
+
+    #[test]
+    fn only_this_instances_services_but_control_are_carried() {
+        assert!(carried_leaf("spheretrack/a/snapshot", Stream::Full));
+        assert!(carried_leaf("spheretrack/a/control-relay/requests", Stream::Full));
+        assert!(!carried_leaf("spheretrack/a/control", Stream::Full));
+        assert!(!carried_leaf("spheretrack/ab/snapshot", Stream::Full));
+        assert!(!carried_leaf("spheretrack/b/snapshot", Stream::Full));
+        assert!(!carried_leaf("other/service", Stream::Full));
+    }
+
+    #[test]
+    fn a_light_stream_leaves_the_full_snapshot_out() {
+        assert!(!carried_leaf("spheretrack/a/snapshot", Stream::Light));
+        assert!(carried_leaf("spheretrack/a/summary", Stream::Light));
+        assert!(carried_leaf("spheretrack/a/snapshot-thin", Stream::Light));
+    }
+}
