@@ -78,15 +78,21 @@ pub struct ChildGuard {
 impl ChildGuard {
     /// Spawns `bin` with `args`, stdout and stderr captured to files in `dir`.
     pub fn spawn(dir: &TestDir, name: &str, bin_name: &str, args: &[&str]) -> Self {
+        Self::spawn_path(dir, name, &bin(bin_name), args)
+    }
+
+    /// Spawns the program at `path` (a binary of another workspace, say) as [`ChildGuard::spawn`]
+    /// does.
+    pub fn spawn_path(dir: &TestDir, name: &str, path: &Path, args: &[&str]) -> Self {
         let out = std::fs::File::create(dir.path(&format!("{name}.stdout"))).expect("stdout file");
         let err = std::fs::File::create(dir.path(&format!("{name}.stderr"))).expect("stderr file");
-        let child = Command::new(bin(bin_name))
+        let child = Command::new(path)
             .args(args)
             .env("RUST_LOG", "info")
             .stdout(out)
             .stderr(err)
             .spawn()
-            .unwrap_or_else(|e| panic!("spawn {bin_name}: {e}"));
+            .unwrap_or_else(|e| panic!("spawn {}: {e}", path.display()));
         ChildGuard { child, name: name.to_string() }
     }
 

@@ -87,6 +87,16 @@ mod tests {
     }
 
     #[test]
+    fn the_example_zenoh_configs_parse() {
+        for file in ["zenoh-listen.json5", "zenoh-connect.json5", "zenoh-lan.json5"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+            if let Err(e) = zenoh::Config::from_file(&path) {
+                panic!("{file}: {e}");
+            }
+        }
+    }
+
+    #[test]
     fn a_light_stream_leaves_the_full_snapshot_out() {
         assert!(!carried_leaf("spheretrack/a/snapshot", Stream::Light));
         assert!(carried_leaf("spheretrack/a/summary", Stream::Light));

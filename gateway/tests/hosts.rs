@@ -1,0 +1,341 @@
+//! Two hosts on one machine: two iceoryx2 prefixes (their shared memory apart), the server and
+//! a `sim-gateway --role server` in host A's, a `sim-gateway --role client` and unchanged
+//! clients in host B's, Zenoh between the gateways over TCP on 127.0.0.1 with multicast scouting
+//! and gossip off (nothing is ever sent to another address).
+//!
+//! The clients and the server are the main workspace's debug binaries: build them first
+//! (`cargo build --workspace --bins` at the repository root, as README's test command does), or
+//! point `SPHERETRACK_BIN_DIR` at them. Every test has its own prefixes and port, and every
+//! child is killed and reaped (`ChildGuard`) on every path.
+
+use spheretrack_tests::{remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// The longest any wait of these tests lasts (a watchdog, not a timing assertion).
+const WATCHDOG: Duration = Duration::from_secs(60);
+
+/// A binary of the main workspace.
+fn main_bin(name: &str) -> PathBuf {
+    let dir = std::env::var_os("SPHERETRACK_BIN_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/debug"));
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run `cargo build --workspace --bins` at the repository root first (or set SPHERETRACK_BIN_DIR)",
+        path.display()
+    );
+    path
+}
+
+/// A free TCP port on 127.0.0.1 (the OS picks it; it stays free until the gateway binds it, as
+/// far as this machine's other tests go: each test picks its own).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0").local_addr().expect("local address").port()
+}
+
+/// One host's Zenoh config: loopback TCP only, no multicast scouting, no gossip.
+fn zenoh_config(listen: &[String], connect: &[String]) -> String {
+    let list = |v: &[String]| v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(", ");
+    format!(
+        "{{ mode: \"peer\", listen: {{ endpoints: [{}] }}, connect: {{ endpoints: [{}] }},\n  \
+         scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}\n",
+        list(listen),
+        list(connect)
+    )
+}
+
+/// The two hosts of one test and every process on them.
+struct Hosts {
+    dir: TestDir,
+    a: String,
+    b: String,
+    instance: String,
+    children: Vec<ChildGuard>,
+}
+
+impl Hosts {
+    fn new(test: &str) -> Self {
+        let dir = TestDir::new(&format!("gateway-{test}"));
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        std::fs::write(dir.path("zenoh-a.json5"), zenoh_config(std::slice::from_ref(&endpoint), &[])).unwrap();
+        std::fs::write(dir.path("zenoh-b.json5"), zenoh_config(&[], &[endpoint])).unwrap();
+        let (a, b) = (unique_prefix(&format!("gwa_{test}")), unique_prefix(&format!("gwb_{test}")));
+        Hosts { dir, a, b, instance: format!("gw-{test}"), children: Vec::new() }
+    }
+
+    fn path(&self, name: &str) -> String {
+        self.dir.path(name).to_string_lossy().into_owned()
+    }
+
+    fn spawn_path(&mut self, name: &str, path: PathBuf, args: &[&str]) -> usize {
+        self.children.push(ChildGuard::spawn_path(&self.dir, name, &path, args));
+        self.children.len() - 1
+    }
+
+    /// `sim-server serve` on host A.
+    fn server(&mut self, name: &str, args: &[&str]) -> usize {
+        let journal = self.path(&format!("{name}.journal"));
+        let (instance, prefix) = (self.instance.clone(), self.a.clone());
+        let mut all = vec!["serve", "--instance", &instance, "--prefix", &prefix, "--journal", &journal];
+        all.extend_from_slice(args);
+        self.spawn_path(name, main_bin("sim-server"), &all)
+    }
+
+    /// The gateway of host A (`server`) or B (`client`).
+    fn gateway(&mut self, role: &str) -> usize {
+        let (prefix, config) = match role {
+            "server" => (self.a.clone(), self.path("zenoh-a.json5")),
+            _ => (self.b.clone(), self.path("zenoh-b.json5")),
+        };
+        let instance = self.instance.clone();
+        let args = ["--role", role, "--instance", &instance, "--prefix", &prefix, "--zenoh-config", &config];
+        self.spawn_path(&format!("gateway-{role}"), PathBuf::from(env!("CARGO_BIN_EXE_sim-gateway")), &args)
+    }
+
+    /// A client binary on host B (or A) with the instance and prefix flags added.
+    fn client(&mut self, name: &str, bin: &str, on_b: bool, args: &[&str]) -> usize {
+        let prefix = if on_b { self.b.clone() } else { self.a.clone() };
+        let instance = self.instance.clone();
+        let mut all = vec!["--instance", &instance, "--prefix", &prefix];
+        all.extend_from_slice(args);
+        self.spawn_path(name, main_bin(bin), &all)
+    }
+
+    /// Runs `sim-ctl` on host B (or A) to completion: (success, stdout + stderr).
+    fn ctl(&self, on_b: bool, args: &[&str]) -> (bool, String) {
+        let prefix = if on_b { &self.b } else { &self.a };
+        let out = run_with_watchdog(
+            Command::new(main_bin("sim-ctl")).args(["--instance", &self.instance, "--prefix", prefix]).args(args),
+            WATCHDOG,
+        );
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        (out.status.success(), text)
+    }
+
+    /// Waits until `sim-ctl status` on the host succeeds with output that `done` accepts.
+    fn wait_status(&self, on_b: bool, what: &str, done: impl Fn(&str) -> bool) -> String {
+        let start = Instant::now();
+        loop {
+            let (ok, text) = self.ctl(on_b, &["--timeout", "1", "status"]);
+            if ok && done(&text) {
+                return text;
+            }
+            assert!(start.elapsed() < WATCHDOG, "watchdog: {what}; last status: {text}\n{}", self.logs());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Waits for a child to exit successfully.
+    fn wait_ok(&mut self, i: usize) {
+        let status = self.children[i].wait(WATCHDOG);
+        assert!(status.success(), "child {i} failed ({status}):\n{}", self.logs());
+    }
+
+    fn read(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.path(name)).unwrap_or_default()
+    }
+
+    /// Every log of the test, for a failure message.
+    fn logs(&self) -> String {
+        let mut out = String::new();
+        if let Ok(entries) = std::fs::read_dir(self.dir.path("")) {
+            let mut names: Vec<_> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+            names.sort();
+            for n in names.iter().filter(|n| n.ends_with(".stderr") || n.ends_with(".stdout")) {
+                out += &format!("--- {n}\n{}\n", self.read(n));
+            }
+        }
+        out
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        // Kill and reap every child first, then remove what they left in the two prefixes.
+        self.children.clear();
+        remove_prefix(&self.a);
+        remove_prefix(&self.b);
+    }
+}
+
+/// The step of a `sim-ctl status` answer.
+fn step_of(status: &str) -> u64 {
+    status
+        .split_whitespace()
+        .skip_while(|w| *w != "step")
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no step in {status}"))
+}
+
+/// A field `name N` of a `sim-ctl status` answer.
+fn field_of(status: &str, name: &str) -> u64 {
+    status.split_whitespace().skip_while(|w| *w != name).nth(1).and_then(|s| s.parse().ok()).unwrap_or(u64::MAX)
+}
+
+#[test]
+fn a_monitor_across_the_link_records_the_headless_runs_states_bit_for_bit() {
+    let mut h = Hosts::new("monitor");
+    // Lockstep with the remote monitor as its participant: it sees every step.
+    h.server("server", &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--until", "5"]);
+    h.gateway("server");
+    h.gateway("client");
+    let states = h.path("remote.csv");
+    let monitor = h.client("monitor", "sim-monitor", true, &["--lockstep", "--states", &states, "--every", "0.5"]);
+    h.wait_ok(monitor);
+    let headless = h.path("headless.csv");
+    let out = run_with_watchdog(
+        Command::new(main_bin("sim-server")).args([
+            "run",
+            "--scenario",
+            "paper-complete-exact",
+            "--until",
+            "5",
+            "--every",
+            "0.5",
+            "--states",
+            &headless,
+            "--quiet",
+        ]),
+        WATCHDOG,
+    );
+    assert!(out.status.success(), "headless run: {}", String::from_utf8_lossy(&out.stderr));
+    let (remote, local) = (h.read("remote.csv"), h.read("headless.csv"));
+    assert_eq!(remote.lines().count(), local.lines().count(), "rows (11 steps × 7 bodies + header)");
+    assert!(remote == local, "the states behind the link differ from the headless run's");
+    assert!(h.read("monitor.stdout").contains("missed steps 0"));
+}
+
+#[test]
+fn sim_ctl_status_pause_and_step_work_across_the_link() {
+    let mut h = Hosts::new("ctl");
+    h.server("server", &["--scenario", "paper-practical", "--paused"]);
+    h.gateway("server");
+    h.gateway("client");
+    let status = h.wait_status(true, "the server answers across the link", |s| s.contains("paused"));
+    assert_eq!(step_of(&status), 0, "{status}");
+    let (ok, text) = h.ctl(true, &["step", "10"]);
+    assert!(ok && text.contains("running 10 steps from step 0"), "{text}");
+    let status = h.wait_status(true, "ten steps", |s| s.contains("paused") && step_of(s) == 10);
+    assert!(status.contains("paused"), "{status}");
+    let (ok, text) = h.ctl(true, &["resume"]);
+    assert!(ok, "{text}");
+    h.wait_status(true, "running", |s| step_of(s) > 10);
+    let (ok, text) = h.ctl(true, &["pause"]);
+    assert!(ok && text.contains("paused at step"), "{text}");
+    // A refusal crosses as it is: the server's reason, not a gateway's.
+    let (ok, text) = h.ctl(true, &["run-until", "1"]);
+    assert!(!ok && text.contains("is not after the current step"), "{text}");
+    let (ok, text) = h.ctl(true, &["info"]);
+    assert!(ok && text.contains("scenario paper-practical"), "{text}");
+}
+
+#[test]
+fn lockstep_across_the_link_is_driven_and_replays_identically() {
+    let mut h = Hosts::new("lockstep");
+    let server = h.server(
+        "server",
+        &[
+            "--scenario",
+            "paper-complete-exact",
+            "--pace",
+            "lockstep",
+            "--min-participants",
+            "2",
+            "--target-control",
+            "external",
+            "--until",
+            "10",
+        ],
+    );
+    h.gateway("server");
+    h.gateway("client");
+    let metrics = h.path("metrics.csv");
+    // Deadlines that allow for the network: the server waits this long for each remote step.
+    let monitor = h.client("monitor", "sim-monitor", true, &["--lockstep", "--metrics", &metrics, "--timeout", "20"]);
+    let drive = h.client("drive", "sim-drive", true, &["--lockstep", "--deadline-ms", "5000", "--timeout", "20"]);
+    h.wait_ok(drive);
+    h.wait_ok(monitor);
+    assert!(h.read("drive.stdout").contains("sent 1000 inputs, 0 refused"), "{}", h.logs());
+    assert!(h.read("monitor.stdout").contains("missed steps 0"));
+    let (ok, text) = h.ctl(true, &["shutdown"]);
+    assert!(ok, "{text}");
+    h.wait_ok(server);
+    let journal = h.path("server.journal");
+    let out = run_with_watchdog(
+        Command::new(main_bin("sim-server")).args(["replay", "--journal", &journal, "--verify"]),
+        WATCHDOG,
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && text.starts_with("identical: 1001 hashes"), "{text}");
+    assert!(h.read("server.journal").lines().filter(|l| l.starts_with("input ")).count() >= 1000);
+}
+
+#[test]
+fn a_killed_clients_gateway_is_reported_there_and_the_server_evicts_by_policy() {
+    let mut h = Hosts::new("gatewaykill");
+    h.server("server", &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"]);
+    h.gateway("server");
+    let gateway_b = h.gateway("client");
+    let drive = h.client(
+        "drive",
+        "sim-drive",
+        true,
+        &["--lockstep", "--deadline-ms", "1000", "--policy", "evict", "--timeout", "3"],
+    );
+    let monitor = h.client("monitor", "sim-monitor", true, &["--timeout", "3", "--print-every", "0.05"]);
+    h.wait_status(false, "driven steps", |s| step_of(s) > 100 && field_of(s, "participants") == 1);
+    let start = Instant::now();
+    while h.read("monitor.stdout").is_empty() {
+        assert!(start.elapsed() < WATCHDOG, "watchdog: the monitor's first live line");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    h.children[gateway_b].signal(9);
+    h.children[gateway_b].wait(WATCHDOG);
+    for (i, name) in [(drive, "drive"), (monitor, "monitor")] {
+        let status = h.children[i].wait(WATCHDOG);
+        assert_eq!(status.code(), Some(2), "{name} must fail when its gateway dies:\n{}", h.logs());
+        let err = h.read(&format!("{name}.stderr"));
+        assert!(err.contains("stopped, stalled or died"), "{name}: {err}");
+    }
+    // The server, on its host, applies the participant's policy: evicted, it goes on without it.
+    let status = h.wait_status(false, "the eviction", |s| field_of(s, "participants") == 0);
+    assert!(status.contains("lockstep"), "{status}");
+    let (ok, text) = h.ctl(false, &["shutdown"]);
+    assert!(ok, "{text}");
+    let journal = h.read("server.journal");
+    assert!(journal.contains("evicted lockstep client 1"), "{journal}");
+}
+
+#[test]
+fn a_killed_server_is_reported_on_the_clients_host() {
+    let mut h = Hosts::new("serverkill");
+    let server = h.server("server", &["--scenario", "paper-practical", "--pace", "realtime:2"]);
+    h.gateway("server");
+    h.gateway("client");
+    let monitor = h.client("monitor", "sim-monitor", true, &["--timeout", "3", "--print-every", "0.05"]);
+    h.wait_status(true, "steps across the link", |s| step_of(s) > 20);
+    let start = Instant::now();
+    while h.read("monitor.stdout").is_empty() {
+        assert!(start.elapsed() < WATCHDOG, "watchdog: the monitor's first live line");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    h.children[server].signal(9);
+    h.children[server].wait(WATCHDOG);
+    let status = h.children[monitor].wait(WATCHDOG);
+    assert_eq!(status.code(), Some(2), "the monitor must fail when the server dies:\n{}", h.logs());
+    let err = h.read("monitor.stderr");
+    assert!(err.contains("stopped, stalled or died"), "{err}");
+    // Once the heartbeat goes unanswered, the server is gone for new clients on host B too.
+    let start = Instant::now();
+    loop {
+        let (ok, text) = h.ctl(true, &["--timeout", "1", "status"]);
+        if !ok && text.contains("no sim-server serves instance") {
+            break;
+        }
+        assert!(start.elapsed() < WATCHDOG, "watchdog: B still finds the dead server: {text}");
+    }
+}
