@@ -78,7 +78,8 @@ impl Ports {
             .listener_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("wake listener: {e:?}"))?;
-        let summary_service = sim_protocol::summary_service(&node, instance, side).map_err(ipc_err("summary service"))?;
+        let summary_service =
+            sim_protocol::summary_service(&node, instance, side).map_err(ipc_err("summary service"))?;
         let summary =
             summary_service.publisher_builder().create().map_err(|e| busy(format!("summary publisher: {e:?}")))?;
         let thin_service =
