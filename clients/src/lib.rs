@@ -33,7 +33,7 @@ use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::service::port_factory::client::ClientCreateError;
 use sim_protocol::{
     AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance,
-    OpenFailure, RunInfo, RunStatus, Side, SnapshotHeader, TargetCommand, WaitStrategy,
+    OpenFailure, RunInfo, RunStatus, Side, SnapshotHeader, Summary, TargetCommand, WaitStrategy,
 };
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -250,6 +250,8 @@ pub struct Connection {
     recording: bool,
     /// The instance, to open a recording subscriber.
     instance: Instance,
+    /// The `summary` subscriber, opened by the first [`Connection::next_summary`].
+    summaries: Option<Subscriber<ipc::Service, Summary, ()>>,
 }
 
 impl Connection {
@@ -296,6 +298,7 @@ impl Connection {
             wait: WaitStrategy::Block,
             recording: false,
             instance: inst,
+            summaries: None,
         };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
@@ -504,6 +507,50 @@ impl Connection {
                 // reason to stop; the loop looks for a termination request and waits on.
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(ipc("wait for snapshot")(e)),
+            }
+        }
+    }
+
+    /// Subscribes to the `summary` service now (the first [`Connection::next_summary`] does it
+    /// otherwise): before a join, so that the summary the server publishes for the joining
+    /// client is not missed.
+    pub fn open_summaries(&mut self) -> Result<(), ClientError> {
+        if self.summaries.is_some() {
+            return Ok(());
+        }
+        let service = sim_protocol::summary_service(&self.node, &self.instance, Side::Client)
+            .map_err(|e| ClientError::Ipc(format!("summary service: {e}")))?;
+        let sub =
+            service.subscriber_builder().buffer_size(sim_protocol::COMMAND_QUEUE).create().map_err(|e| match e {
+                SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                    full("summary subscribers", service.static_config().max_subscribers())
+                }
+                e => ipc("summary subscriber")(e),
+            })?;
+        self.summaries = Some(sub);
+        Ok(())
+    }
+
+    /// The next [`Summary`] (header and metrics of one step, no agents: the light stream for a
+    /// reader behind a gateway), in order (up to 256 queued), waiting up to `timeout`; subscribes
+    /// first if [`Connection::open_summaries`] was not called.
+    pub fn next_summary(&mut self, timeout: Duration) -> Result<Summary, ClientError> {
+        self.open_summaries()?;
+        let start = Instant::now();
+        loop {
+            let sub = self.summaries.as_ref().expect("subscribed above");
+            if let Some(sample) = sub.receive().map_err(ipc("receive summary"))? {
+                return Ok(*sample.payload());
+            }
+            self.check_evicted()?;
+            let left = timeout
+                .checked_sub(start.elapsed())
+                .ok_or(ClientError::Timeout { what: "summary", waited: timeout })?;
+            terminated()?;
+            // The server notifies the snapshot event after each summary too.
+            match self.ports.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(ipc("wait for summary")(e)),
             }
         }
     }

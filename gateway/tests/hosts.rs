@@ -8,6 +8,7 @@
 //! point `SPHERETRACK_BIN_DIR` at them. Every test has its own prefixes and port, and every
 //! child is killed and reaped (`ChildGuard`) on every path.
 
+use sim_protocol::{Instance, Side};
 use spheretrack_tests::{remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
 use std::path::PathBuf;
 use std::process::Command;
@@ -86,12 +87,17 @@ impl Hosts {
 
     /// The gateway of host A (`server`) or B (`client`).
     fn gateway(&mut self, role: &str) -> usize {
+        self.gateway_with(role, &[])
+    }
+
+    fn gateway_with(&mut self, role: &str, extra: &[&str]) -> usize {
         let (prefix, config) = match role {
             "server" => (self.a.clone(), self.path("zenoh-a.json5")),
             _ => (self.b.clone(), self.path("zenoh-b.json5")),
         };
         let instance = self.instance.clone();
-        let args = ["--role", role, "--instance", &instance, "--prefix", &prefix, "--zenoh-config", &config];
+        let mut args = vec!["--role", role, "--instance", &instance, "--prefix", &prefix, "--zenoh-config", &config];
+        args.extend_from_slice(extra);
         self.spawn_path(&format!("gateway-{role}"), PathBuf::from(env!("CARGO_BIN_EXE_sim-gateway")), &args)
     }
 
@@ -338,4 +344,56 @@ fn a_killed_server_is_reported_on_the_clients_host() {
         }
         assert!(start.elapsed() < WATCHDOG, "watchdog: B still finds the dead server: {text}");
     }
+}
+
+/// The state hash the journal recorded for `step`.
+fn journal_hash(journal: &str, step: u64) -> String {
+    let prefix = format!("hash {step} ");
+    journal
+        .lines()
+        .find_map(|l| l.strip_prefix(&prefix))
+        .unwrap_or_else(|| panic!("no hash of step {step} in the journal"))
+        .to_string()
+}
+
+#[test]
+fn a_light_stream_carries_a_summary_of_every_step_and_thin_snapshots_on_request() {
+    let mut h = Hosts::new("light");
+    let server = h.server("server", &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--until", "3"]);
+    h.gateway("server");
+    h.gateway_with("client", &["--stream", "light"]);
+    h.wait_status(true, "the server answers across the link", |s| s.contains("step 0"));
+    let (ok, text) = h.ctl(true, &["thin-every", "100"]);
+    assert!(ok && text.contains("snapshot-thin every 100 steps"), "{text}");
+    // A reader of snapshot-thin on host B, subscribed before the run steps.
+    let instance = Instance::new(&h.instance, Some(&h.b)).expect("instance");
+    let node = instance.node("thin-reader").expect("node");
+    let thin = sim_protocol::thin_snapshot_service(&node, &instance, Side::Client)
+        .expect("snapshot-thin on host B")
+        .subscriber_builder()
+        .create()
+        .expect("thin subscriber");
+    let monitor = h.client("monitor", "sim-monitor", true, &["--summary", "--lockstep", "--timeout", "20"]);
+    h.wait_ok(monitor);
+    let out = h.read("monitor.stdout");
+    assert!(out.contains("missed steps 0"), "a summary of every step: {out}");
+    let (ok, text) = h.ctl(true, &["shutdown"]);
+    assert!(ok, "{text}");
+    h.wait_ok(server);
+    let journal = h.read("server.journal");
+    let hash = journal_hash(&journal, 300);
+    assert!(out.contains("final step 300 t 3: ") && out.contains(&format!("hash {hash}")), "{out}");
+    let mut newest = None;
+    let start = Instant::now();
+    while newest.is_none() {
+        while let Some(sample) = thin.receive().expect("receive") {
+            newest = Some((*sample.user_header(), sample.payload().len()));
+        }
+        assert!(start.elapsed() < WATCHDOG, "watchdog: no thin snapshot on host B");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (header, agents) = newest.expect("a thin snapshot");
+    assert_eq!(header.step % 100, 0, "thin snapshots come every 100 steps");
+    assert_eq!(agents, 6);
+    assert_eq!(format!("{:016x}", header.state_hash), journal_hash(&journal, header.step));
 }

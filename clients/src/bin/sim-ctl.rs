@@ -51,6 +51,9 @@ enum Request {
     Pace { pace: String },
     /// Shut the server down.
     Shutdown,
+    /// Publish the whole snapshot on `snapshot-thin` every K steps (0: stop), for readers
+    /// behind a gateway with `--stream light`.
+    ThinEvery { k: u64 },
 }
 
 fn print_status(r: &ControlResponse) {
@@ -135,6 +138,7 @@ fn run() -> Result<ExitCode> {
         Request::Restore { path } => conn.with_text(ControlKind::RestoreState, path)?,
         Request::Pace { pace } => conn.with_text(ControlKind::SetPace, pace)?,
         Request::Shutdown => conn.simple(ControlKind::Shutdown, 0)?,
+        Request::ThinEvery { k } => conn.simple(ControlKind::ThinEvery, *k)?,
     };
     print_status(&r);
     Ok(ExitCode::SUCCESS)

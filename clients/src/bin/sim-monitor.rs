@@ -48,6 +48,11 @@ struct Cli {
     /// length behind: every step recorded, hardly any waiting.
     #[arg(long)]
     record: bool,
+    /// Read the light stream instead of snapshots: the server's `summary` of every step (its
+    /// header and d, d_p, energy, drift), as behind a `sim-gateway --stream light`. No
+    /// recordings (they need the agents); the fit and the live line as usual.
+    #[arg(long, conflicts_with_all = ["metrics", "states", "record"])]
+    summary: bool,
 }
 
 struct Recorder {
@@ -82,6 +87,9 @@ fn run() -> Result<ExitCode> {
     let mut conn = cli.connect.connect(if cli.lockstep.lockstep || cli.record { cli.id } else { 0 })?;
     let info = *conn.info();
     let spec = model_spec(&info)?;
+    if cli.summary {
+        return summaries(&cli, conn, &spec, (t0, t1));
+    }
     let every = ((cli.every / info.dt).round() as u64).max(1);
     let mut metrics = cli.metrics.as_ref().map(|p| Recorder::create(p, &records::metrics_header())).transpose()?;
     let mut states = cli.states.as_ref().map(|p| Recorder::create(p, records::STATES_HEADER)).transpose()?;
@@ -182,6 +190,78 @@ fn run() -> Result<ExitCode> {
     let sup = samples.iter().filter(|(t, _)| *t >= t0 && *t <= t1).map(|(_, d)| *d).fold(0.0, f64::max);
     println!("sup d on [{t0}, {t1}] {sup:.6e}; bound 2/sqrt(c_p) {:.6}", p.practical_bound);
     println!("missed steps {}", conn.missed_steps());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--summary`: the live line and the fit from the server's summaries, one per step, in order.
+fn summaries(
+    cli: &Cli,
+    mut conn: sim_client::Connection,
+    spec: &sim_core::ModelSpec,
+    (t0, t1): (f64, f64),
+) -> Result<ExitCode> {
+    // Subscribed before joining (or registering), which publishes the current step again: the
+    // first summary then comes even from a server that waits or is paused.
+    conn.open_summaries()?;
+    if cli.lockstep.lockstep {
+        cli.lockstep.join_if_asked(&mut conn)?;
+    } else {
+        conn.register(cli.id)?;
+    }
+    let first = conn.next_summary(cli.connect.timeout()).map_err(lost)?;
+    let mut samples: Vec<(f64, f64)> = Vec::new();
+    let mut last_print = Instant::now();
+    let (mut last, mut missed) = (None::<(u64, u64)>, 0u64);
+    let mut s = first;
+    let p = Prediction::new(spec, s.energy);
+    loop {
+        let h = s.header;
+        let key = (h.epoch, h.step);
+        if last != Some(key) {
+            if let Some((epoch, step)) = last {
+                if epoch == h.epoch && h.step > step + 1 {
+                    missed += h.step - step - 1;
+                }
+            }
+            last = Some(key);
+            samples.push((h.t, s.d));
+            if cli.lockstep.lockstep {
+                conn.send_done(h.step).map_err(lost)?;
+            }
+            if last_print.elapsed() >= Duration::from_secs_f64(cli.print_every.max(0.01)) {
+                last_print = Instant::now();
+                let rate = fit_decay_rate(samples.iter().copied(), t0, h.t.min(t1)).map(|f| f.rate);
+                println!(
+                    "t {:9.3}  d {:.4e}  d_p {:.4e}  rate {}  predicted {:.5}  drift {:.2e}  missed {missed}",
+                    h.t,
+                    s.d,
+                    s.d_p,
+                    rate.map_or("   -   ".to_string(), |r| format!("{r:.5}")),
+                    p.distance_rate,
+                    s.norm_drift,
+                );
+            }
+            if h.flags & sim_client::sim_protocol::FLAG_FINISHED != 0 || cli.until.is_some_and(|t| h.t >= t) {
+                break;
+            }
+        }
+        s = conn.next_summary(cli.connect.timeout()).map_err(lost)?;
+    }
+    if cli.lockstep.lockstep {
+        let _ = conn.leave();
+    }
+    println!(
+        "final step {} t {}: d {:.6e} d_p {:.6e} hash {:016x}",
+        s.header.step, s.header.t, s.d, s.d_p, s.header.state_hash
+    );
+    match fit_decay_rate(samples.iter().copied(), t0, t1) {
+        Some(f) => println!(
+            "decay rate {:.6} fitted on t in [{t0}, {t1}] ({} samples); predicted {:.6}",
+            f.rate, f.samples, p.distance_rate
+        ),
+        None => println!("decay rate: too few samples in t in [{t0}, {t1}]"),
+    }
+    println!("missed steps {missed}");
     Ok(ExitCode::SUCCESS)
 }
 

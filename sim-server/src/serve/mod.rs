@@ -415,8 +415,13 @@ impl Io<'_> {
                 norm_drift: metrics.norm_drift.max(metrics.target_norm_drift),
                 tangent_drift: metrics.tangent_drift.max(metrics.target_tangent_drift),
             };
-            if let Err(e) = self.ports.summary.send_copy(summary) {
-                self.publish_error(header.step, &format!("summary: {e:?}"));
+            match self.ports.summary.send_copy(summary) {
+                // Readers of the summary wait on the snapshot event too: wake them again, now
+                // that the summary is there (the first notification came with the snapshot).
+                Ok(_) => {
+                    let _ = self.ports.snapshot_event.notify();
+                }
+                Err(e) => self.publish_error(header.step, &format!("summary: {e:?}")),
             }
         }
     }
