@@ -397,3 +397,42 @@ fn a_light_stream_carries_a_summary_of_every_step_and_thin_snapshots_on_request(
     assert_eq!(agents, 6);
     assert_eq!(format!("{:016x}", header.state_hash), journal_hash(&journal, header.step));
 }
+
+/// The Python package, unchanged, on host B: connect, status, lockstep with its NumPy state
+/// hash checked on every snapshot. Needs an interpreter with the package installed (README's
+/// test command makes one, `target/python-venv`, and passes it as `SPHERETRACK_PYTHON`);
+/// without it the test says so and passes.
+#[test]
+fn the_python_package_works_unchanged_across_the_link() {
+    let Some(python) = std::env::var_os("SPHERETRACK_PYTHON") else {
+        eprintln!("skipped: set SPHERETRACK_PYTHON to a Python with the spheretrack package");
+        return;
+    };
+    let mut h = Hosts::new("python");
+    h.server("server", &["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"]);
+    h.gateway("server");
+    h.gateway("client");
+    let script = format!(
+        r#"
+import spheretrack
+c = spheretrack.connect({instance:?}, {prefix:?}, timeout=20.0, client_id=7)
+assert c.status().step == 0
+c.join_lockstep(5000, "evict")
+for _ in range(100):
+    s = c.snapshot(timeout=10.0)
+    assert spheretrack.state_hash(s) == s.state_hash, "the NumPy hash of a snapshot from the other host"
+    k = s.step
+    c.send([0.0, 0.0, 0.1], k)
+c.leave()
+c.close()
+print("driven through step", k)
+"#,
+        instance = h.instance,
+        prefix = h.b
+    );
+    let out = run_with_watchdog(Command::new(python).args(["-c", &script]), WATCHDOG);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success() && text.contains("driven through step 99"), "{text}\n{}", h.logs());
+    let status = h.wait_status(false, "the driven steps on host A", |s| step_of(s) >= 99);
+    assert!(status.contains("clients 1"), "{status}");
+}
