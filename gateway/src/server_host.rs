@@ -79,7 +79,7 @@ impl ServerHost {
             }
         }
         self.after_ingest();
-        busy.sent |= self.dispatch(instance, now);
+        busy.sent |= self.dispatch(instance);
         busy.sent |= self.collect(now);
         busy.waiting = !self.in_flight.is_empty();
         busy
@@ -124,7 +124,7 @@ impl ServerHost {
 
     /// Sends queued requests to the server while fewer than [`MAX_IN_FLIGHT`] are open;
     /// without a server, refuses them at once.
-    fn dispatch(&mut self, instance: &Instance, now: Instant) -> bool {
+    fn dispatch(&mut self, instance: &Instance) -> bool {
         let mut sent = false;
         while let Some(&(tag, request, arrived)) = self.queue.front() {
             let Some(local) = &self.local else {
@@ -148,7 +148,6 @@ impl ServerHost {
                 }
             }
         }
-        let _ = now;
         sent
     }
 
