@@ -47,7 +47,8 @@ struct Served {
     since: Instant,
     /// `control` for this host's clients.
     control: Server<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    /// Wakes this host's readers after a snapshot from the other host was ingested.
+    /// Wakes this host's readers after a snapshot from the other host was ingested. A port of
+    /// the link's node, whose notifications the link does not relay: no echo to the other host.
     snapshot_event: Notifier<ipc::Service>,
     /// The newest snapshot for subscribers that connect while none comes.
     history: History,
@@ -102,7 +103,13 @@ impl ClientHost {
     }
 
     /// One turn: heartbeat, answers from the other host, this host's requests, timeouts.
-    pub(crate) fn tick(&mut self, instance: &Instance, node: &Node<ipc::Service>, now: Instant) -> Busy {
+    pub(crate) fn tick(
+        &mut self,
+        instance: &Instance,
+        node: &Node<ipc::Service>,
+        link_node: &Node<ipc::Service>,
+        now: Instant,
+    ) -> Busy {
         let mut busy = Busy::default();
         self.take_answers(now);
         if self.probe.is_some_and(|(_, sent)| now - sent > self.timing.request_timeout) {
@@ -116,11 +123,11 @@ impl ClientHost {
                 busy.sent = true;
             }
         }
-        self.follow_server(instance, node, now);
+        self.follow_server(instance, node, link_node, now);
         busy.sent |= self.take_requests(instance, now);
         self.expire(now);
         if let Some(s) = &mut self.served {
-            s.history.tick(&s.services.snapshot);
+            s.history.tick(&s.services.snapshot, instance, link_node);
         }
         busy
     }
@@ -196,7 +203,13 @@ impl ClientHost {
 
     /// Sets up the services once the server's sizes are known (again if they changed: a new
     /// server), and holds the presence node exactly while the server answers.
-    fn follow_server(&mut self, instance: &Instance, node: &Node<ipc::Service>, now: Instant) {
+    fn follow_server(
+        &mut self,
+        instance: &Instance,
+        node: &Node<ipc::Service>,
+        link_node: &Node<ipc::Service>,
+        now: Instant,
+    ) {
         let alive = self.alive(now);
         if alive {
             if let Some(limits) = self.limits {
@@ -205,7 +218,7 @@ impl ClientHost {
                     // link still holds refuse to open with the new ones; retried until released.
                     self.served = None;
                     self.presence = None;
-                    match serve(instance, node, limits) {
+                    match serve(instance, node, link_node, limits) {
                         Ok(s) => {
                             self.served = Some(s);
                             self.setup_error = None;
@@ -296,7 +309,12 @@ impl ClientHost {
 
 /// Creates the instance's services on this host as the server creates them on its own, and the
 /// `control` server that forwards.
-fn serve(instance: &Instance, node: &Node<ipc::Service>, limits: Limits) -> Result<Served> {
+fn serve(
+    instance: &Instance,
+    node: &Node<ipc::Service>,
+    link_node: &Node<ipc::Service>,
+    limits: Limits,
+) -> Result<Served> {
     let side = Side::Server(limits);
     let e = |what: &'static str| move |e: sim_protocol::ServiceError| anyhow::anyhow!("{what}: {e}");
     let services = Services {
@@ -312,8 +330,8 @@ fn serve(instance: &Instance, node: &Node<ipc::Service>, limits: Limits) -> Resu
     let control = services._control.server_builder().create().map_err(|e| {
         anyhow::anyhow!("control server: {e:?}; does a sim-server of this instance run on this host too?")
     })?;
-    let snapshot_event = services
-        ._snapshot_events
+    let snapshot_event = sim_protocol::event_service(link_node, instance, "snapshot", Side::Client)
+        .map_err(e("snapshot event"))?
         .notifier_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("snapshot notifier: {e:?}"))?;

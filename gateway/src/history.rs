@@ -16,7 +16,7 @@ use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::sample::Sample;
 use sim_protocol::iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use sim_protocol::iceoryx2::service::port_factory::PortFactory as _;
-use sim_protocol::{AgentState, SnapshotHeader};
+use sim_protocol::{AgentState, Instance, Side, SnapshotHeader};
 use tracing::warn;
 
 type Snapshots = PortFactory<ipc::Service, [AgentState], SnapshotHeader>;
@@ -43,8 +43,10 @@ impl History {
         Ok(History { newest, held: None, subscribers: 0, replay: None })
     }
 
-    /// Keeps the newest snapshot, and publishes it again when a subscriber appeared.
-    pub(crate) fn tick(&mut self, service: &Snapshots) {
+    /// Keeps the newest snapshot, and publishes it again when a subscriber appeared, from a
+    /// port of the link's node: the link relays nothing its own node publishes, so the copy
+    /// stays on this host (relayed back, it would reach the server's host as a stale step).
+    pub(crate) fn tick(&mut self, service: &Snapshots, instance: &Instance, link_node: &Node<ipc::Service>) {
         // One sample may be borrowed: the held one is let go only when a newer one waits.
         while self.newest.has_samples().unwrap_or(false) {
             self.held = None;
@@ -62,7 +64,7 @@ impl History {
         if let (true, Some(held)) = (appeared, &self.held) {
             // The service admits the link's publisher and one more: the old replay goes first.
             self.replay = None;
-            match publish_again(service, held) {
+            match publish_again(instance, link_node, held) {
                 Ok(p) => self.replay = Some(p),
                 Err(e) => warn!("cannot hand the newest snapshot to a new subscriber: {e:#}"),
             }
@@ -73,9 +75,12 @@ impl History {
 /// Publishes `held` once more from a new publisher, returned so that it outlives its sample's
 /// delivery.
 fn publish_again(
-    service: &Snapshots,
+    instance: &Instance,
+    link_node: &Node<ipc::Service>,
     held: &Sample<ipc::Service, [AgentState], SnapshotHeader>,
 ) -> Result<Publisher<ipc::Service, [AgentState], SnapshotHeader>> {
+    let service = sim_protocol::snapshot_service(link_node, instance, Side::Client)
+        .map_err(|e| anyhow::anyhow!("snapshot service: {e}"))?;
     let publisher = service
         .publisher_builder()
         .initial_max_slice_len(held.payload().len().max(1))

@@ -146,8 +146,8 @@ fn run() -> Result<ExitCode> {
         }
         let now = Instant::now();
         let busy = match &mut role {
-            Side::Server(s) => s.tick(&instance, &node, now),
-            Side::Client(c) => c.tick(&instance, &node, now),
+            Side::Server(s) => s.tick(&instance, &node, link.node(), now),
+            Side::Client(c) => c.tick(&instance, &node, link.node(), now),
         };
         // What the relay just published leaves at once, not at the next wake-up.
         if busy.sent {

@@ -24,6 +24,8 @@ const MAX_IN_FLIGHT: usize = 4;
 struct LocalServer {
     control: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
     /// Wakes a waiting server after a request, and after commands from the other host arrived.
+    /// A port of the link's node: the link relays no notification of its own node, so this one
+    /// never echoes to the other host (and back).
     wake: Notifier<ipc::Service>,
     /// Sees the commands the link ingests (and local ones, which wake the server themselves).
     commands: Subscriber<ipc::Service, TargetCommand, ()>,
@@ -62,11 +64,17 @@ impl ServerHost {
     }
 
     /// One turn: follow the server's liveness, take the relayed requests, collect answers.
-    pub(crate) fn tick(&mut self, instance: &Instance, node: &Node<ipc::Service>, now: Instant) -> Busy {
+    pub(crate) fn tick(
+        &mut self,
+        instance: &Instance,
+        node: &Node<ipc::Service>,
+        link_node: &Node<ipc::Service>,
+        now: Instant,
+    ) -> Busy {
         let mut busy = Busy::default();
         if self.last_check.is_none_or(|t| now - t >= LIVENESS_CHECK) {
             self.last_check = Some(now);
-            self.follow_server(instance, node);
+            self.follow_server(instance, node, link_node);
         }
         loop {
             match self.relay.receive() {
@@ -100,10 +108,10 @@ impl ServerHost {
 
     /// Opens the server's ports when its node appears, drops them when it goes (the next server
     /// creates new services).
-    fn follow_server(&mut self, instance: &Instance, node: &Node<ipc::Service>) {
+    fn follow_server(&mut self, instance: &Instance, node: &Node<ipc::Service>, link_node: &Node<ipc::Service>) {
         let alive = instance.local_server_alive();
         match (&self.local, alive) {
-            (None, true) => match open_local(instance, node) {
+            (None, true) => match open_local(instance, node, link_node) {
                 Ok(local) => {
                     info!("the server of instance `{}` is up", instance.name);
                     self.local = Some(local);
@@ -206,13 +214,13 @@ fn gone(instance: &Instance) -> String {
     format!("no sim-server serves instance `{}` on the server's host (sim-gateway there)", instance.name)
 }
 
-fn open_local(instance: &Instance, node: &Node<ipc::Service>) -> Result<LocalServer> {
+fn open_local(instance: &Instance, node: &Node<ipc::Service>, link_node: &Node<ipc::Service>) -> Result<LocalServer> {
     let control = sim_protocol::control_service(node, instance, Side::Client)
         .map_err(|e| anyhow::anyhow!("control service: {e}"))?
         .client_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("control client: {e:?}"))?;
-    let wake = sim_protocol::event_service(node, instance, "wake", Side::Client)
+    let wake = sim_protocol::event_service(link_node, instance, "wake", Side::Client)
         .map_err(|e| anyhow::anyhow!("wake service: {e}"))?
         .notifier_builder()
         .create()
