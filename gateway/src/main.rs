@@ -108,8 +108,8 @@ fn run() -> Result<ExitCode> {
     let link_wake = link.listener().map_err(|e| anyhow::anyhow!("cannot listen on the link's wake: {e}"))?;
     let node = instance.node(&format!("sim-gateway/{}", instance.name)).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut role = match cli.role {
-        Role::Server => Side::Server(server_host::ServerHost::new(&instance, &node, timing)?),
-        Role::Client => Side::Client(client_host::ClientHost::new(&instance, &node, timing)?),
+        Role::Server => Host::Server(server_host::ServerHost::new(&instance, &node, timing)?),
+        Role::Client => Host::Client(client_host::ClientHost::new(&instance, &node, timing)?),
     };
     // Local events (a snapshot on the server's host, a command or request on a clients' host)
     // wake the loop at once instead of at the next poll.
@@ -146,8 +146,8 @@ fn run() -> Result<ExitCode> {
         }
         let now = Instant::now();
         let busy = match &mut role {
-            Side::Server(s) => s.tick(&instance, &node, link.node(), now),
-            Side::Client(c) => c.tick(&instance, &node, link.node(), now),
+            Host::Server(s) => s.tick(&instance, &node, link.node(), now),
+            Host::Client(c) => c.tick(&instance, &node, link.node(), now),
         };
         // What the relay just published leaves at once, not at the next wake-up.
         if busy.sent {
@@ -165,17 +165,17 @@ fn run() -> Result<ExitCode> {
             // readers again, since the relayed notification may have come before the sample.
             let _ = link.propagate();
             match &role {
-                Side::Server(s) => s.after_ingest(),
-                Side::Client(c) => c.after_ingest(),
+                Host::Server(s) => s.after_ingest(),
+                Host::Client(c) => c.after_ingest(),
             }
         }
     }
     Ok(ExitCode::SUCCESS)
 }
 
-/// The gateway's role, with its state (one value per process: its size does not matter).
+/// The gateway's role on its host, with its state (one value per process: its size does not matter).
 #[allow(clippy::large_enum_variant)]
-enum Side {
+enum Host {
     Server(server_host::ServerHost),
     Client(client_host::ClientHost),
 }

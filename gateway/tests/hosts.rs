@@ -436,3 +436,22 @@ print("driven through step", k)
     let status = h.wait_status(false, "the driven steps on host A", |s| step_of(s) >= 99);
     assert!(status.contains("clients 1"), "{status}");
 }
+
+#[test]
+fn a_request_the_far_side_never_answers_is_refused_with_the_reason_not_left_hanging() {
+    let mut h = Hosts::new("noanswer");
+    h.server("server", &["--scenario", "paper-practical", "--paused"]);
+    let gateway_a = h.gateway("server");
+    // A long liveness keeps the server "alive" on host B, so the request is forwarded and
+    // goes unanswered: the request timeout must answer it.
+    h.gateway_with("client", &["--liveness-ms", "600000", "--request-timeout-ms", "1000"]);
+    h.wait_status(true, "the server answers across the link", |s| s.contains("paused"));
+    h.children[gateway_a].signal(9);
+    h.children[gateway_a].wait(WATCHDOG);
+    let (ok, text) = h.ctl(true, &["--timeout", "10", "status"]);
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("no answer from the server across the link within 1000 ms (sim-gateway on this host)"),
+        "{text}"
+    );
+}
