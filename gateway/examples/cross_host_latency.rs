@@ -114,7 +114,8 @@ fn main() {
     println!("|---|---:|---:|---:|---:|---:|");
     for metric in METRICS {
         for round in 0..rounds {
-            let pick = |host: &str| rows.iter().find(|r| r.0 == host && r.1 == round).map(|r| percentiles(&r.2, metric));
+            let pick =
+                |host: &str| rows.iter().find(|r| r.0 == host && r.1 == round).map(|r| percentiles(&r.2, metric));
             let (l, x) = (pick("local").expect("local"), pick("across").expect("across"));
             println!("| {metric} | {round} | {:.1} | {:.1} | {:.1} | {:.1} |", l.0, l.1, x.0, x.1);
         }
