@@ -32,6 +32,17 @@ fn zenoh(listen: &str, connect: &str) -> String {
     )
 }
 
+/// Removes what the two prefixes left, on every exit path (declared before the children, so it
+/// drops after they are killed and reaped).
+struct Prefixes(String, String);
+
+impl Drop for Prefixes {
+    fn drop(&mut self) {
+        remove_prefix(&self.0);
+        remove_prefix(&self.1);
+    }
+}
+
 /// (p50, p99) in µs of one metric of a `sim-latency --json` file.
 fn percentiles(json: &serde_json::Value, metric: &str) -> (f64, f64) {
     let get = |q: &str| json[metric][q].as_f64().unwrap_or(f64::NAN) / 1e3;
@@ -53,6 +64,7 @@ fn main() {
     std::fs::write(dir.path("a.json5"), zenoh(&endpoint, "")).unwrap();
     std::fs::write(dir.path("b.json5"), zenoh("", &endpoint)).unwrap();
     let (a, b) = (unique_prefix("latency_a"), unique_prefix("latency_b"));
+    let _prefixes = Prefixes(a.clone(), b.clone());
     let instance = "latency";
     let path = |n: &str| dir.path(n).to_string_lossy().into_owned();
     let mut children = vec![ChildGuard::spawn_path(
@@ -129,6 +141,4 @@ fn main() {
         println!("{host}: closed-loop steps/s per round {}", rates.join(", "));
     }
     drop(children);
-    remove_prefix(&a);
-    remove_prefix(&b);
 }
