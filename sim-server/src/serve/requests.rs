@@ -110,10 +110,12 @@ impl Machine {
                 if let Some(c) = self.clients.get_mut(client) {
                     c.last_seq = None;
                 }
+                self.publish_again();
                 format!("client {client} registered")
             }
             Request::Join { client, deadline_ms, policy } => {
                 self.join(client, deadline_ms, policy);
+                self.publish_again();
                 self.note(format!("lockstep client {client} joined (deadline {deadline_ms} ms, policy {policy})"));
                 format!("client {client} joined lockstep")
             }
@@ -125,7 +127,25 @@ impl Machine {
                 self.note(format!("lockstep client {client} left"));
                 format!("client {client} left lockstep")
             }
+            Request::ThinEvery { every } => {
+                // Not journaled as an input: what is published changes, never the state.
+                self.thin_every = every;
+                self.note(format!("snapshot-thin every {every} steps (0: off)"));
+                match every {
+                    0 => "snapshot-thin off".into(),
+                    k => format!("snapshot-thin every {k} steps"),
+                }
+            }
         })
+    }
+
+    /// Publishes the current step once more for a client that just registered or joined: a
+    /// client behind a gateway subscribed to a link that relays only what is published after it
+    /// connected, so iceoryx2's history does not reach it, and a lockstep server waiting for it
+    /// would otherwise never publish the step it waits on (PROTOCOL.md, sections 3.6 and 6).
+    /// Readers that had it see the same (epoch, step) again and skip it.
+    fn publish_again(&mut self) {
+        self.publish_now();
     }
 
     fn run_to(&mut self, step: u64, now: Instant) {
