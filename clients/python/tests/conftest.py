@@ -55,9 +55,14 @@ def binary(name: str) -> Path:
 
 
 def _die_with_parent() -> None:
-    """In the child: get SIGKILL when the test process dies, so no server outlives a killed run."""
+    """In the child: get SIGKILL when the test process dies, so no server outlives a killed run;
+    and SIGINT at its default action. A test run started in the background of a non-interactive
+    shell (`(cmd &)`) has SIGINT ignored, an ignored signal stays ignored across exec, and a
+    Python child then never sees the Ctrl-C that the signal tests send it (it hung until their
+    watchdog)."""
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
     libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def prefix_files(prefix: str) -> list[Path]:
