@@ -119,8 +119,7 @@ impl World {
             TargetLaw::External => Input::Held(*held),
             _ => Input::Law(law),
         };
-        // One entry into the thread pool per step; the stages' chunk loops run inside it.
-        exec.install(model.n(), model.chunk(), || rk4.step(model, input, t, dt, state, exec));
+        rk4.step(model, input, t, dt, state, exec);
         // Projection moves the agents after the pass that hashed them.
         self.hashes_current = !self.config.projection;
         if self.config.projection {

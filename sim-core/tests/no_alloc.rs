@@ -50,7 +50,7 @@ fn stepping_allocates_nothing_on_any_path() {
     world.step_n(100);
     let after = ALLOCATIONS.load(Ordering::SeqCst);
     assert_eq!(after, before, "streaming: {} allocations in 100 steps", after - before);
-    // The parallel path: several chunks on a thread pool, plus the state hash.
+    // The parallel path: several chunks on a team of threads, plus the state hash.
     let text = sim_core::scenario::builtin("large-random").unwrap();
     let mut sc = sim_core::Scenario::parse(text, &["random.n=5000".to_string()], None).unwrap();
     sc.step.threads = 2;
@@ -65,7 +65,6 @@ fn stepping_allocates_nothing_on_any_path() {
         let _ = world.state_hash();
     }
     let after = ALLOCATIONS.load(Ordering::SeqCst);
-    // Each step and each hash enters rayon's pool once; its injector queue takes a new block
-    // every 63 entries. That amortised block is the only allocation on the parallel path.
-    assert!(after - before <= 4, "threads = 2: {} allocations in 100 steps", after - before);
+    // The team's jobs live on the caller's stack: the parallel path allocates nothing either.
+    assert_eq!(after, before, "threads = 2: {} allocations in 100 steps", after - before);
 }
