@@ -168,6 +168,14 @@ impl<'a> Slices<'a> {
     }
 }
 
+impl<'a> SlicesMut<'a> {
+    /// The component slices `[x, y, z]`.
+    #[inline(always)]
+    pub fn into_components(self) -> [&'a mut [f64]; 3] {
+        [self.x, self.y, self.z]
+    }
+}
+
 impl SlicesMut<'_> {
     /// The vectors of `range`, read-only.
     #[inline(always)]
@@ -193,6 +201,12 @@ impl SlicesMut<'_> {
         self.x[i] = v.x;
         self.y[i] = v.y;
         self.z[i] = v.z;
+    }
+
+    /// The same slices, reborrowed.
+    #[inline(always)]
+    pub fn reborrow(&mut self) -> SlicesMut<'_> {
+        SlicesMut { x: self.x, y: self.y, z: self.z }
     }
 
     /// The same slices, read-only.

@@ -35,7 +35,14 @@ impl KineticLanes {
     /// Adds the kinetic terms of a block (every block but a chunk's last is full).
     #[inline(always)]
     pub(crate) fn add(&mut self, block: &Block) {
-        let mut e = block.e[..block.len].chunks_exact(KINETIC_LANES);
+        self.add_terms(&block.e[..block.len]);
+    }
+
+    /// Adds the kinetic terms of the next agents (a multiple of [`KINETIC_LANES`] of them, but
+    /// for the chunk's last).
+    #[inline(always)]
+    pub(crate) fn add_terms(&mut self, e: &[f64]) {
+        let mut e = e.chunks_exact(KINETIC_LANES);
         for c in &mut e {
             for (lane, x) in self.0.iter_mut().zip(c) {
                 *lane += x;

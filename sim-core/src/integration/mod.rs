@@ -10,6 +10,7 @@
 //! buffers are allocated once, when the [`crate::World`] is built; a step allocates nothing.
 
 pub(crate) mod blocks;
+mod fused;
 mod stages;
 pub(crate) mod streaming;
 mod updates;

@@ -128,18 +128,39 @@ impl Model {
         vector_unit: CheckedUnit,
         out: BlockOut<'_>,
     ) {
+        /// [`local_sphere`] as a [`LocalLoop`].
+        struct Block<'a> {
+            q: Slices<'a>,
+            p: Slices<'a>,
+            unit: CheckedUnit,
+            out: BlockOut<'a>,
+        }
+        impl LocalLoop for Block<'_> {
+            type Output = ();
+            #[inline(always)]
+            fn run<const LAW: u8, const K0: bool>(self, agent: LocalAgent<'_, LAW, K0>) {
+                local_sphere::<LAW, K0>(self.unit, agent, self.q, self.p, self.out)
+            }
+        }
+        self.local_loop(stage, Block { q, p, unit: vector_unit, out })
+    }
+
+    /// Runs `l` with the [`LocalAgent`] of this model's law and radial feedback on `stage` (a
+    /// local-sphere stage, [`Model::is_local_sphere`]).
+    #[inline(always)]
+    pub(crate) fn local_loop<L: LocalLoop>(&self, stage: &Stage, l: L) -> L::Output {
         debug_assert!(self.is_local_sphere());
         const NONE: u8 = ControlLaw::None.code();
         const PAPER: u8 = ControlLaw::Paper.code();
         const EXACT: u8 = ControlLaw::Exact.code();
-        let (f, u) = (&stage.f, vector_unit);
+        let f = &stage.f;
         match (self.spec.law, self.spec.k0 != 0.0) {
-            (ControlLaw::None | ControlLaw::MatchTarget, false) => local_sphere::<NONE, false>(u, self, f, q, p, out),
-            (ControlLaw::None | ControlLaw::MatchTarget, true) => local_sphere::<NONE, true>(u, self, f, q, p, out),
-            (ControlLaw::Paper, false) => local_sphere::<PAPER, false>(u, self, f, q, p, out),
-            (ControlLaw::Paper, true) => local_sphere::<PAPER, true>(u, self, f, q, p, out),
-            (ControlLaw::Exact, false) => local_sphere::<EXACT, false>(u, self, f, q, p, out),
-            (ControlLaw::Exact, true) => local_sphere::<EXACT, true>(u, self, f, q, p, out),
+            (ControlLaw::None | ControlLaw::MatchTarget, false) => l.run(LocalAgent::<NONE, false> { model: self, f }),
+            (ControlLaw::None | ControlLaw::MatchTarget, true) => l.run(LocalAgent::<NONE, true> { model: self, f }),
+            (ControlLaw::Paper, false) => l.run(LocalAgent::<PAPER, false> { model: self, f }),
+            (ControlLaw::Paper, true) => l.run(LocalAgent::<PAPER, true> { model: self, f }),
+            (ControlLaw::Exact, false) => l.run(LocalAgent::<EXACT, false> { model: self, f }),
+            (ControlLaw::Exact, true) => l.run(LocalAgent::<EXACT, true> { model: self, f }),
         }
     }
 
@@ -308,13 +329,42 @@ fn frame_transpose_mul(s: &[Vec3; 3], x: &Vec3) -> Vec3 {
     Vec3::new(dot(&s[0], x), dot(&s[1], x), dot(&s[2], x))
 }
 
+/// The right-hand side of one agent in the mean field on the sphere, for the law
+/// `ControlLaw::from_code(LAW)`, with the radial feedback if `K0`: constants at compile time, so
+/// that the vectorised loops built on it ([`local_sphere`], and the fused stage passes of the
+/// integration) have no branches.
+#[derive(Clone, Copy)]
+pub(crate) struct LocalAgent<'a, const LAW: u8, const K0: bool> {
+    model: &'a Model,
+    f: &'a Shared,
+}
+
+impl<const LAW: u8, const K0: bool> LocalAgent<'_, LAW, K0> {
+    /// The acceleration of the agent at `q` with velocity `p`, and its `|v|²` in the moving frame.
+    #[inline(always)]
+    pub(crate) fn at(&self, q: Vec3, p: Vec3) -> (Vec3, f64) {
+        let (model, f) = (self.model, self.f);
+        let steering = Steering { law: ControlLaw::from_code(LAW), k0: if K0 { Some(model.spec.k0) } else { None } };
+        let coupling = Coupling { cooperation: mean_field_sphere(&q, f), flocking: None };
+        model.sphere_terms(steering, &q, &p, f, coupling)
+    }
+}
+
+/// A loop over local-sphere agents, run by [`Model::local_loop`] with the model's
+/// [`LocalAgent`] (a trait with a generic method, which a closure cannot be).
+pub(crate) trait LocalLoop {
+    /// What the loop returns.
+    type Output;
+    /// Runs the loop.
+    fn run<const LAW: u8, const K0: bool>(self, agent: LocalAgent<'_, LAW, K0>) -> Self::Output;
+}
+
 /// The accelerations of a block of agents in the mean field on the sphere (`q`, `p`: the
-/// block's positions and velocities), for the law `ControlLaw::from_code(LAW)`, with the
-/// radial feedback if `K0`: a loop without branches, compiled for each [`crate::VectorUnit`].
+/// block's positions and velocities): a loop without branches, compiled for each
+/// [`crate::VectorUnit`].
 #[inline(always)]
 fn local_sphere_block<const LAW: u8, const K0: bool>(
-    model: &Model,
-    f: &Shared,
+    agent: LocalAgent<'_, LAW, K0>,
     q: Slices<'_>,
     p: Slices<'_>,
     out: BlockOut<'_>,
@@ -325,11 +375,8 @@ fn local_sphere_block<const LAW: u8, const K0: bool>(
     let (q, p) = (q.range(0..n), p.range(0..n));
     let BlockOut { a: [ax, ay, az], e } = out;
     let (ax, ay, az, e) = (&mut ax[..n], &mut ay[..n], &mut az[..n], &mut e[..n]);
-    let steering = Steering { law: ControlLaw::from_code(LAW), k0: if K0 { Some(model.spec.k0) } else { None } };
     for j in 0..n {
-        let (qj, pj) = (q.get(j), p.get(j));
-        let coupling = Coupling { cooperation: mean_field_sphere(&qj, f), flocking: None };
-        let (a, k) = model.sphere_terms(steering, &qj, &pj, f, coupling);
+        let (a, k) = agent.at(q.get(j), p.get(j));
         ax[j] = a.x;
         ay[j] = a.y;
         az[j] = a.z;
@@ -338,8 +385,7 @@ fn local_sphere_block<const LAW: u8, const K0: bool>(
 }
 
 multiversion!(fn local_sphere<const LAW: u8, const K0: bool>(
-    model: &Model,
-    f: &Shared,
+    agent: LocalAgent<'_, LAW, K0>,
     q: Slices<'_>,
     p: Slices<'_>,
     out: BlockOut<'_>,

@@ -5,7 +5,7 @@
 
 mod agents;
 
-pub(crate) use agents::{BlockOut, Small, Stage};
+pub(crate) use agents::{BlockOut, LocalAgent, LocalLoop, Small, Stage};
 
 use crate::det_math;
 use crate::geometry::Vec3;
