@@ -2,7 +2,9 @@
 //! chunk of agents and at once writes the next stage `y + c_s h k_s` and the running sum
 //! `k1 + 2 k2 + 2 k3 + k4`, so the agents' data stream through memory four times per step, not
 //! eight. Every model takes this schedule; [`Model::derivative`] is its first pass without the
-//! updates.
+//! updates. For the mean field on the sphere the update runs inside the agents' loop
+//! ([`super::fused`]); the other models compute a [`super::blocks::Block`] of accelerations and
+//! then update it.
 
 use super::blocks::{chunk_sum, combine_chunk_sums, combine_kinetic, for_blocks, prepare, Scratch};
 use super::fused::{final_chunk, stage_chunk, FinalChunk, StageChunk};
@@ -123,7 +125,7 @@ impl Pass<'_> {
                     stage_chunk::<false>(model, &stage, vector_unit, h, chunk)
                 }
             } else {
-                for_blocks(model, &stage, input, base..base + nq.len(), directions, vector_unit, |start, block, len| {
+                for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
                     let (i, j) = (base + start, start..start + len);
                     let (dq, yq, yp) =
                         (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
@@ -167,7 +169,7 @@ impl Pass<'_> {
                 };
                 final_chunk(model, &stage, vector_unit, h6, chunk)
             } else {
-                for_blocks(model, &stage, input, base..base + yq.len(), directions, vector_unit, |start, block, len| {
+                for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
                     let (i, j) = (base + start, start..start + len);
                     let dq = input.p.slices().range(i..i + len);
                     let (yq, yp, aq, ap) =
