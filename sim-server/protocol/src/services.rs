@@ -250,8 +250,21 @@ pub fn snapshot_service(
     instance: &Instance,
     side: Side,
 ) -> Result<publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>, ServiceError> {
+    let server = |limits: Limits| (limits.max_subscribers, limits.snapshot_buffer.max(1));
+    agent_snapshots(node, instance, "snapshot", side, server)
+}
+
+/// A service of whole snapshots (`snapshot`, `snapshot-thin`): history 1, one borrowed sample per
+/// subscriber, safe overflow; the server side sets `(max subscribers, buffer per subscriber)`.
+fn agent_snapshots(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    name: &str,
+    side: Side,
+    server: impl FnOnce(Limits) -> (usize, usize),
+) -> Result<publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>, ServiceError> {
     let builder = node
-        .service_builder(&instance.service_name("snapshot")?)
+        .service_builder(&instance.service_name(name)?)
         .publish_subscribe::<[AgentState]>()
         .user_header::<SnapshotHeader>()
         .max_publishers(WRITERS)
@@ -259,11 +272,14 @@ pub fn snapshot_service(
         .subscriber_max_borrowed_samples(1)
         .enable_safe_overflow(true);
     Ok(match side {
-        Side::Server(limits) => builder
-            .max_subscribers(limits.max_subscribers)
-            .subscriber_max_buffer_size(limits.snapshot_buffer.max(1))
-            .max_nodes(limits.nodes())
-            .open_or_create()?,
+        Side::Server(limits) => {
+            let (subscribers, buffer) = server(limits);
+            builder
+                .max_subscribers(subscribers)
+                .subscriber_max_buffer_size(buffer)
+                .max_nodes(limits.nodes())
+                .open_or_create()?
+        }
         Side::Client => builder.open()?,
     })
 }
@@ -335,22 +351,7 @@ pub fn thin_snapshot_service(
     instance: &Instance,
     side: Side,
 ) -> Result<publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>, ServiceError> {
-    let builder = node
-        .service_builder(&instance.service_name("snapshot-thin")?)
-        .publish_subscribe::<[AgentState]>()
-        .user_header::<SnapshotHeader>()
-        .max_publishers(WRITERS)
-        .history_size(1)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true);
-    Ok(match side {
-        Side::Server(limits) => builder
-            .max_subscribers(THIN_SUBSCRIBERS)
-            .subscriber_max_buffer_size(1)
-            .max_nodes(limits.nodes())
-            .open_or_create()?,
-        Side::Client => builder.open()?,
-    })
+    agent_snapshots(node, instance, "snapshot-thin", side, |_| (THIN_SUBSCRIBERS, 1))
 }
 
 /// The two relay services of the control bridge: control requests from the gateway of a
