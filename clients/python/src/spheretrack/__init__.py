@@ -42,7 +42,7 @@ from ._wire import (
     TimeoutPolicy,
     canonical_layout,
 )
-from .client import Ack, Client, Reply, RunInfo, RunStatus, Snapshot, connect, fit_decay_rate
+from .client import Ack, Client, Reply, RunInfo, RunStatus, Snapshot, Summary, connect, fit_decay_rate
 from .errors import (
     ClosedError,
     Evicted,
@@ -87,6 +87,7 @@ __all__ = [
     "ServerLost",
     "Snapshot",
     "SpheretrackError",
+    "Summary",
     "TargetLawKind",
     "TimeoutPolicy",
     "Timeout",

@@ -54,6 +54,7 @@ __all__ = [
     "RunInfo",
     "RunStatus",
     "Snapshot",
+    "Summary",
     "connect",
 ]
 
@@ -70,6 +71,8 @@ def server_node_names(instance: str) -> tuple[str, ...]:
 
 # How often a long wait checks whether the server's process is still alive, in seconds.
 _LIVENESS_PERIOD = 0.5
+# Summaries queued per subscriber (`sim_protocol::COMMAND_QUEUE`, the service's maximum).
+_SUMMARY_QUEUE = 256
 # iceoryx2 errors (their ``args[0]`` is the Rust variant's name) that mean "no server yet".
 _ABSENT = {"DoesNotExist", "HangsInCreation", "IsMarkedForDestruction"}
 _U64 = 0xFFFFFFFFFFFFFFFF
@@ -244,6 +247,49 @@ class Ack:
 
 # --------------------------------------------------------------------------------------------
 # Snapshots
+
+
+@dataclass(frozen=True)
+class Summary:
+    """One step of the light stream (service ``summary``): the snapshot's header without the
+    agents, and the server's metrics of that state (MODEL.md §7): d = max |q_i − q_γ|, d_p, the
+    energy E and the drifts of |q_i| from 1 and of <q_i, p_i> from 0."""
+
+    step: int
+    t: float
+    epoch: int
+    state_hash: int
+    n: int
+    d: float
+    d_p: float
+    energy: float
+    norm_drift: float
+    tangent_drift: float
+    flags: w.Flag
+    header: w.SnapshotHeader
+
+    @classmethod
+    def from_wire(cls, s: w.Summary) -> Summary:
+        h = s.header
+        return cls(
+            step=int(h.step),
+            t=float(h.t),
+            epoch=int(h.epoch),
+            state_hash=int(h.state_hash),
+            n=int(h.n),
+            d=float(s.d),
+            d_p=float(s.d_p),
+            energy=float(s.energy),
+            norm_drift=float(s.norm_drift),
+            tangent_drift=float(s.tangent_drift),
+            flags=w.Flag(int(h.flags)),
+            header=h,
+        )
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run reached its end (``--until``)."""
+        return bool(self.flags & w.Flag.FINISHED)
 
 
 class Snapshot:
@@ -457,6 +503,7 @@ class _Ports:
         self.control_service: Any = None
         self.snapshots: Any = None
         self.snapshot_event: Any = None
+        self.summaries: Any = None
         self.commands: Any = None
         self.acks: Any = None
         self.control: Any = None
@@ -472,7 +519,7 @@ class _Ports:
         if self.current is not None:
             self.current.release()
             self.current = None
-        for name in ("snapshots", "snapshot_event", "commands", "acks", "control", "wake"):
+        for name in ("snapshots", "snapshot_event", "summaries", "commands", "acks", "control", "wake"):
             port = getattr(self, name)
             setattr(self, name, None)
             if port is not None:
@@ -879,6 +926,82 @@ class Client:
     def recording(self) -> bool:
         """Whether :meth:`record` made this client read every snapshot in order."""
         return self._recording
+
+    # -- the light stream -----------------------------------------------------------------
+
+    def open_summaries(self) -> None:
+        """Subscribes to the ``summary`` service now (the first :meth:`summary` does it
+        otherwise): before a join, so that the summary the server publishes for the joining
+        client is not missed. The server publishes a summary of every step while the service has
+        a subscriber; up to 256 wait in order."""
+        p = self._ports()
+        if p.summaries is not None:
+            return
+        node = p.node
+
+        def name(leaf: str) -> Any:
+            return iox2.ServiceName.new(f"spheretrack/{self.instance}/{leaf}")
+
+        try:
+            service = _open("summary", node.service_builder(name("summary")).publish_subscribe(w.Summary))
+            event = None
+            if p.snapshot_event is None:
+                event = _open("snapshot event", node.service_builder(name("snapshot")).event())
+        except _Absent:
+            raise IpcError("the server has no summary service (a server older than the light stream?)") from None
+        p.services.append(service)
+        p.summaries = _port(
+            "summary subscribers",
+            service.static_config.max_subscribers,
+            "ExceedsMaxSupportedSubscribers",
+            service.subscriber_builder().buffer_size(_SUMMARY_QUEUE),
+        )
+        if event is not None:
+            p.services.append(event)
+            p.snapshot_event = _port(
+                "snapshot listeners",
+                event.static_config.max_listeners,
+                "ExceedsMaxSupportedListeners",
+                event.listener_builder(),
+            )
+
+    def summary(self, timeout: float = 5.0) -> Summary:
+        """The next :class:`Summary`, in order (the light stream: a reader behind a gateway gets
+        every step's header and metrics without the agents), waiting up to ``timeout`` seconds;
+        subscribes first if :meth:`open_summaries` was not called. Raises as :meth:`snapshot`."""
+        self.open_summaries()
+        p = self._ports()
+        start = time.monotonic()
+        deadline = start + timeout
+        next_check = start + _LIVENESS_PERIOD
+        while True:
+            if self.client_id != 0:
+                self._poll_acks()
+            if self._lockstep_ms is not None:
+                self._check_evicted()
+            sample = p.summaries.receive()
+            if sample is not None:
+                try:
+                    return Summary.from_wire(_copy(w.Summary, sample.payload_ptr))
+                finally:
+                    sample.delete()
+            now = time.monotonic()
+            if now >= deadline:
+                raise self._silence("summary", timeout)
+            if now >= next_check:
+                next_check = now + _LIVENESS_PERIOD
+                if self._server_gone():
+                    raise ServerLost(f"its process is gone (no summary for {now - start:.2f} s)")
+            if now - start < self._spin:
+                continue
+            failure = None
+            try:
+                # The server notifies the snapshot event after each summary too.
+                p.snapshot_event.timed_wait(iox2.Duration.from_secs_f64(max(min(deadline, next_check) - now, 0.0)))
+            except iox2.ListenerWaitError as e:
+                failure = e.args[0] if e.args else "?"
+            if failure is not None and failure != "InterruptSignal":
+                raise IpcError(f"wait for a summary: {failure}")
 
     # -- commands and acks ----------------------------------------------------------------
 
