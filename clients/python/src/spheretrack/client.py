@@ -27,7 +27,7 @@ import traceback
 import weakref
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence, TypeVar
 
 import iceoryx2 as iox2  # type: ignore[import-untyped]
 import numpy as np
@@ -71,6 +71,7 @@ def server_node_names(instance: str) -> tuple[str, ...]:
 
 # How often a long wait checks whether the server's process is still alive, in seconds.
 _LIVENESS_PERIOD = 0.5
+_T = TypeVar("_T")
 # Summaries queued per subscriber (`sim_protocol::COMMAND_QUEUE`, the service's maximum).
 _SUMMARY_QUEUE = 256
 # iceoryx2 errors (their ``args[0]`` is the Rust variant's name) that mean "no server yet".
@@ -824,6 +825,13 @@ class Client:
         if p.current is not None:
             p.current.release()
             p.current = None
+        return self._wait("snapshot", timeout, lambda: self._receive(p))
+
+    def _wait(self, what: str, timeout: float, take: Callable[[], _T | None]) -> _T:
+        """``take()`` until it returns something, waiting on the snapshot event (which the server
+        notifies after each snapshot and summary) up to ``timeout`` seconds, with the liveness
+        and eviction checks of :meth:`snapshot`."""
+        p = self._ports()
         start = time.monotonic()
         deadline = start + timeout
         next_check = start + _LIVENESS_PERIOD
@@ -834,16 +842,16 @@ class Client:
                 self._poll_acks()
             if self._lockstep_ms is not None:
                 self._check_evicted()
-            snap = self._receive(p)
-            if snap is not None:
-                return snap
+            got = take()
+            if got is not None:
+                return got
             now = time.monotonic()
             if now >= deadline:
-                raise self._silence("snapshot", timeout)
+                raise self._silence(what, timeout)
             if now >= next_check:
                 next_check = now + _LIVENESS_PERIOD
                 if self._server_gone():
-                    raise ServerLost(f"its process is gone (no snapshot for {now - start:.2f} s)")
+                    raise ServerLost(f"its process is gone (no {what} for {now - start:.2f} s)")
             if now - start < self._spin:
                 continue  # poll again (wait="spin" or "hybrid")
             wait = min(deadline - now, next_check - now)
@@ -857,7 +865,7 @@ class Client:
             # SystemExit after exit_on_sigterm()); after any other signal the wait goes on with
             # the remaining deadline.
             if failure is not None and failure != "InterruptSignal":
-                raise IpcError(f"wait for a snapshot: {failure}")
+                raise IpcError(f"wait for a {what}: {failure}")
 
     def _receive(self, p: _Ports) -> Snapshot | None:
         """The newest sample (a recorder: the oldest unread one) as a snapshot if it is new, else
@@ -971,37 +979,17 @@ class Client:
         subscribes first if :meth:`open_summaries` was not called. Raises as :meth:`snapshot`."""
         self.open_summaries()
         p = self._ports()
-        start = time.monotonic()
-        deadline = start + timeout
-        next_check = start + _LIVENESS_PERIOD
-        while True:
-            if self.client_id != 0:
-                self._poll_acks()
-            if self._lockstep_ms is not None:
-                self._check_evicted()
+
+        def take() -> Summary | None:
             sample = p.summaries.receive()
-            if sample is not None:
-                try:
-                    return Summary.from_wire(_copy(w.Summary, sample.payload_ptr))
-                finally:
-                    sample.delete()
-            now = time.monotonic()
-            if now >= deadline:
-                raise self._silence("summary", timeout)
-            if now >= next_check:
-                next_check = now + _LIVENESS_PERIOD
-                if self._server_gone():
-                    raise ServerLost(f"its process is gone (no summary for {now - start:.2f} s)")
-            if now - start < self._spin:
-                continue
-            failure = None
+            if sample is None:
+                return None
             try:
-                # The server notifies the snapshot event after each summary too.
-                p.snapshot_event.timed_wait(iox2.Duration.from_secs_f64(max(min(deadline, next_check) - now, 0.0)))
-            except iox2.ListenerWaitError as e:
-                failure = e.args[0] if e.args else "?"
-            if failure is not None and failure != "InterruptSignal":
-                raise IpcError(f"wait for a summary: {failure}")
+                return Summary.from_wire(_copy(w.Summary, sample.payload_ptr))
+            finally:
+                sample.delete()
+
+        return self._wait("summary", timeout, take)
 
     # -- commands and acks ----------------------------------------------------------------
 
