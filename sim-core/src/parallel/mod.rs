@@ -248,3 +248,51 @@ impl<A: Split, B: Split> Split for (A, B) {
         unsafe { (A::chunk(a, c, size), B::chunk(b, c, size)) }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An exactly associative, non-commutative combination (as the state hash's): `(a, p)·(b, q)
+    /// = (a·q + b, p·q)` mod 2⁶⁴. Any regrouping gives the same value; any reordering would not.
+    fn poly((a, pa): (u64, u64), (b, pb): (u64, u64)) -> (u64, u64) {
+        (a.wrapping_mul(pb).wrapping_add(b), pa.wrapping_mul(pb))
+    }
+
+    #[test]
+    fn reductions_over_more_chunks_than_groups_equal_the_serial_fold() {
+        let leaf = |r: Range<usize>| (r.start as u64 * 0x9e37_79b9 + r.len() as u64, 1_000_003u64);
+        for n in [1, 7, 64, 65, 1000, 4099] {
+            let serial = Exec::serial().reduce_chunks(3, n, (0, 1), leaf, poly);
+            let by_hand = (0..n_chunks(n, 3)).map(|c| leaf(chunk_range(c, n, 3))).fold((0, 1), poly);
+            assert_eq!(serial, by_hand, "n = {n}");
+            for threads in [2, 3] {
+                let team = Exec::with_threads(threads).unwrap().reduce_chunks(3, n, (0, 1), leaf, poly);
+                assert_eq!(team, serial, "n = {n}, {threads} threads");
+            }
+        }
+    }
+
+    #[test]
+    fn chunks_cut_alike_on_any_thread_count_including_a_short_last_one() {
+        for threads in [1, 2, 3] {
+            let exec = Exec::with_threads(threads).unwrap();
+            let mut v = Vectors::zeros(10);
+            let mut w = vec![0usize; 10];
+            let mut out = vec![(0, 0); n_chunks(10, 4)];
+            exec.map_chunks(4, (&mut v, &mut w[..]), &mut out, |c, (mut v, w)| {
+                for (j, x) in w.iter_mut().enumerate() {
+                    *x = c * 4 + j;
+                    v.set(j, crate::geometry::Vec3::repeat(*x as f64));
+                }
+                (c, w.len())
+            });
+            assert_eq!(out, [(0, 4), (1, 4), (2, 2)], "{threads} threads");
+            assert_eq!(w, (0..10).collect::<Vec<_>>());
+            assert!(v.iter().enumerate().all(|(i, x)| x == crate::geometry::Vec3::repeat(i as f64)));
+            let mut ranges = vec![0..0; 3];
+            exec.map_ranges(4, 10, &mut ranges, |r| r);
+            assert_eq!(ranges, [0..4, 4..8, 8..10]);
+        }
+    }
+}
