@@ -252,9 +252,10 @@ class Ack:
 
 @dataclass(frozen=True)
 class Summary:
-    """One step of the light stream (service ``summary``): the snapshot's header without the
-    agents, and the server's metrics of that state (MODEL.md §7): d = max |q_i − q_γ|, d_p, the
-    energy E and the drifts of |q_i| from 1 and of <q_i, p_i> from 0."""
+    """One step of the light stream (service ``summary``, PROTOCOL.md 3.6): the snapshot's
+    header without the agents, and the server's metrics of that state (MODEL.md §6):
+    d = max |q_i − q_γ|, d_p = max |p_i − p_γ|, the energy E, and the largest ||q| − 1| and
+    |<q, p>| over the agents and the target."""
 
     step: int
     t: float
