@@ -153,17 +153,9 @@ fn run() -> Result<ExitCode> {
         }
         if last_print.elapsed() >= Duration::from_secs_f64(cli.print_every.max(0.01)) {
             last_print = Instant::now();
-            let rate = fit_decay_rate(samples.iter().copied(), t0, h.t.min(t1)).map(|f| f.rate);
-            println!(
-                "t {:9.3}  d {:.4e}  d_p {:.4e}  rate {}  predicted {:.5}  drift {:.2e}  missed {}",
-                h.t,
-                m.d,
-                m.d_p,
-                rate.map_or("   -   ".to_string(), |r| format!("{r:.5}")),
-                p.distance_rate,
-                m.norm_drift.max(m.target_norm_drift),
-                conn.missed_steps()
-            );
+            let drift = m.norm_drift.max(m.target_norm_drift);
+            let seen = Seen { t: h.t, d: m.d, d_p: m.d_p, drift, missed: conn.missed_steps() };
+            println!("{}", live_line(&samples, (t0, t1), seen, p.distance_rate));
         }
         if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
             break (h.step, h.t, m);
@@ -230,16 +222,8 @@ fn summaries(
             }
             if last_print.elapsed() >= Duration::from_secs_f64(cli.print_every.max(0.01)) {
                 last_print = Instant::now();
-                let rate = fit_decay_rate(samples.iter().copied(), t0, h.t.min(t1)).map(|f| f.rate);
-                println!(
-                    "t {:9.3}  d {:.4e}  d_p {:.4e}  rate {}  predicted {:.5}  drift {:.2e}  missed {missed}",
-                    h.t,
-                    s.d,
-                    s.d_p,
-                    rate.map_or("   -   ".to_string(), |r| format!("{r:.5}")),
-                    p.distance_rate,
-                    s.norm_drift,
-                );
+                let seen = Seen { t: h.t, d: s.d, d_p: s.d_p, drift: s.norm_drift, missed };
+                println!("{}", live_line(&samples, (t0, t1), seen, p.distance_rate));
             }
             if h.flags & sim_client::sim_protocol::FLAG_FINISHED != 0 || cli.until.is_some_and(|t| h.t >= t) {
                 break;
@@ -263,6 +247,32 @@ fn summaries(
     }
     println!("missed steps {missed}");
     Ok(ExitCode::SUCCESS)
+}
+
+/// What the live line shows of the newest step (`drift`: the largest `||q| − 1|`, agents and
+/// target).
+struct Seen {
+    t: f64,
+    d: f64,
+    d_p: f64,
+    drift: f64,
+    missed: u64,
+}
+
+/// The live line, from snapshots or summaries alike: the step's figures and the decay rate
+/// fitted so far on the window (up to `t`).
+fn live_line(samples: &[(f64, f64)], (t0, t1): (f64, f64), s: Seen, predicted: f64) -> String {
+    let rate = fit_decay_rate(samples.iter().copied(), t0, s.t.min(t1)).map(|f| f.rate);
+    format!(
+        "t {:9.3}  d {:.4e}  d_p {:.4e}  rate {}  predicted {:.5}  drift {:.2e}  missed {}",
+        s.t,
+        s.d,
+        s.d_p,
+        rate.map_or("   -   ".to_string(), |r| format!("{r:.5}")),
+        predicted,
+        s.drift,
+        s.missed
+    )
 }
 
 fn main() -> ExitCode {

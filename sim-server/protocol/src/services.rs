@@ -362,15 +362,7 @@ pub fn relay_request_service(
     node: &Node<ipc::Service>,
     instance: &Instance,
 ) -> Result<publish_subscribe::PortFactory<ipc::Service, ControlRequest, RelayTag>, ServiceError> {
-    Ok(relay_builder(node, instance, "control-relay/requests")?
-        .publish_subscribe::<ControlRequest>()
-        .user_header::<RelayTag>()
-        .max_publishers(RELAY_PORTS)
-        .max_subscribers(RELAY_PORTS)
-        .history_size(0)
-        .subscriber_max_buffer_size(COMMAND_QUEUE)
-        .enable_safe_overflow(true)
-        .open_or_create()?)
+    relay_service(node, instance, "control-relay/requests")
 }
 
 /// See [`relay_request_service`].
@@ -378,8 +370,18 @@ pub fn relay_response_service(
     node: &Node<ipc::Service>,
     instance: &Instance,
 ) -> Result<publish_subscribe::PortFactory<ipc::Service, ControlResponse, RelayTag>, ServiceError> {
-    Ok(relay_builder(node, instance, "control-relay/responses")?
-        .publish_subscribe::<ControlResponse>()
+    relay_service(node, instance, "control-relay/responses")
+}
+
+/// A relay service of `T` tagged with a [`RelayTag`]: no history, a command queue's depth.
+fn relay_service<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+    leaf: &str,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, T, RelayTag>, ServiceError> {
+    Ok(node
+        .service_builder(&instance.service_name(leaf)?)
+        .publish_subscribe::<T>()
         .user_header::<RelayTag>()
         .max_publishers(RELAY_PORTS)
         .max_subscribers(RELAY_PORTS)
@@ -392,14 +394,6 @@ pub fn relay_response_service(
 /// Publishers and subscribers of a relay service on one host: its gateway and its gateway's
 /// link (with a spare).
 const RELAY_PORTS: usize = 3;
-
-fn relay_builder(
-    node: &Node<ipc::Service>,
-    instance: &Instance,
-    leaf: &str,
-) -> Result<iceoryx2::service::builder::Builder<ipc::Service>, ServiceError> {
-    Ok(node.service_builder(&instance.service_name(leaf)?))
-}
 
 /// The acknowledgement service: the server publishes, clients filter by their id.
 pub fn ack_service(
