@@ -1,6 +1,6 @@
 //! Classical RK4 with a fixed step on the whole state (target, agents, moving frame), in one of
-//! two schedules that give the same bits ([`Schedule`]): [`stages`] (one fused pass over the
-//! agents per stage) and [`streaming`] (the four stages of each block of agents at once, for the
+//! two schedules that give the same bits ([`Schedule`]): one pass over the agents per stage
+//! ([`stages`], and [`fused`] for the mean field on the sphere) and [`streaming`] (the four stages of each block of agents at once, for the
 //! mean field on the sphere at large N). Both take their blocks, lanes and summation orders from
 //! [`blocks`] and their update formulas from [`updates`]; the model ([`crate::model`]) gives the
 //! right-hand side of one agent and knows nothing of either.
@@ -26,11 +26,15 @@ use streaming::Partials;
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
 #[derive(Debug, Clone)]
 pub(crate) struct Rk4 {
-    /// The inputs of stages 2–4 (`y + c_s h k_s`), used alternately.
+    /// The inputs of stages 2–4 (`y + c_s h k_s`), used alternately: whole on the general stage
+    /// passes, their non-agent variables only on the others.
     inputs: [State; 2],
-    /// `k1 + 2 k2 + 2 k3 + ...` of the agents so far.
+    /// `k1 + 2 k2 + 2 k3 + ...` of the agents' positions so far (the general stage passes).
     acc_q: Vectors,
+    /// ... and of their velocities (both stage passes).
     acc_p: Vectors,
+    /// The velocities of stages 2–4 (the local-sphere stage passes of [`fused`]).
+    velocities: [Vectors; 3],
     scratch: Scratch,
     /// The streaming schedule's partials, when it is used (see [`Schedule`]).
     streaming: Option<Partials>,
@@ -59,8 +63,8 @@ pub enum Schedule {
     /// One pass over the agents per stage, through stage buffers (4 evaluations per agent).
     Stages,
     /// The four stages of each block of agents at once, the stage means recomputed in three
-    /// read-only passes (7 evaluations per agent, a fifth of the memory traffic; the mean field
-    /// on the sphere without flocking only).
+    /// read-only passes (7 evaluations per agent, a third of the stage passes' memory traffic;
+    /// the mean field on the sphere without flocking only).
     Streaming,
 }
 
@@ -91,10 +95,11 @@ impl std::fmt::Display for Schedule {
     }
 }
 
-/// Agents from which [`Schedule::Auto`] streams. Measured on 2 cores (BENCHMARKS.md): the stage
-/// passes win up to N = 10⁵, where their buffers (192 B per agent) still stream from L3;
-/// streaming wins by 1.5× at 10⁶, where they come from DRAM.
-pub const STREAMING_FROM: usize = 262_144;
+/// Agents from which [`Schedule::Auto`] streams. Measured on 2 cores with a 480 MiB L3
+/// (BENCHMARKS.md): the mean field's stage passes win up to N = 2·10⁶, where their
+/// 144 B per agent still come from L3 (1.3× at 10⁶); streaming wins from 4·10⁶ (1.35× at
+/// 8·10⁶), where they come from DRAM. On a smaller L3 the crossover is lower: `--schedule`.
+pub const STREAMING_FROM: usize = 3_000_000;
 
 /// How `u_γ` is supplied to a step.
 #[derive(Debug, Clone, Copy)]
@@ -125,13 +130,20 @@ impl Rk4 {
             Schedule::Streaming if model.is_local_sphere() => true,
             Schedule::Streaming => return None,
         };
-        // The streaming schedule keeps only the non-agent variables of the stages.
-        let buffers = if streaming { 0 } else { n };
+        // Streaming keeps only the non-agent variables of the stages; the local-sphere stage
+        // passes keep the agents' velocities; the general ones whole stages.
+        let (general, local) = match (streaming, model.is_local_sphere()) {
+            (true, _) => (0, 0),
+            (false, true) => (0, n),
+            (false, false) => (n, 0),
+        };
+        let vectors = |n| Vectors::zeros(n);
         Some(Rk4 {
-            inputs: [State::zeros_like(buffers), State::zeros_like(buffers)],
-            acc_q: Vectors::zeros(buffers),
-            acc_p: Vectors::zeros(buffers),
-            scratch: Scratch::new(buffers, model.chunk()),
+            inputs: [State::zeros_like(general), State::zeros_like(general)],
+            acc_q: vectors(general),
+            acc_p: vectors(general + local),
+            velocities: [vectors(local), vectors(local), vectors(local)],
+            scratch: Scratch::new(general + local, model.chunk()),
             streaming: streaming.then(|| Partials::new(n, model.chunk())),
             hashes: ChunkHashes::default(),
         })
@@ -166,6 +178,8 @@ impl Rk4 {
     pub(crate) fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
         if self.streaming.is_some() {
             self.step_streaming(model, input, t, dt, y, exec)
+        } else if model.is_local_sphere() {
+            self.step_local(model, input, t, dt, y, exec)
         } else {
             self.step_stages(model, input, t, dt, y, exec)
         }

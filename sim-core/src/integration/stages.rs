@@ -1,13 +1,11 @@
-//! [`super::Schedule::Stages`]: one pass over the agents per RK4 stage. Each pass computes `k_s` for a
-//! chunk of agents and at once writes the next stage `y + c_s h k_s` and the running sum
-//! `k1 + 2 k2 + 2 k3 + k4`, so the agents' data stream through memory four times per step, not
-//! eight. Every model takes this schedule; [`Model::derivative`] is its first pass without the
-//! updates. For the mean field on the sphere the update runs inside the agents' loop
-//! ([`super::fused`]); the other models compute a [`super::blocks::Block`] of accelerations and
-//! then update it.
+//! [`super::Schedule::Stages`] for every model but the mean field on the sphere (which has its
+//! own, leaner passes in [`super::fused`]): one pass over the agents per RK4 stage. Each pass
+//! computes `k_s` for a chunk of agents, a [`super::blocks::Block`] at a time, and at once writes
+//! the next stage `y + c_s h k_s` and the running sum `k1 + 2 k2 + 2 k3 + k4`, so the agents'
+//! data stream through memory four times per step, not eight. [`Model::derivative`] is its first
+//! pass without the updates.
 
 use super::blocks::{chunk_sum, combine_chunk_sums, combine_kinetic, for_blocks, prepare, Scratch};
-use super::fused::{final_chunk, stage_chunk, FinalChunk, StageChunk};
 use super::updates::{final_update, small_final, small_stage, stage_update};
 use super::{ChunkHashes, Input, Rk4};
 use crate::diagnostics::chunk_hash;
@@ -108,39 +106,23 @@ impl Pass<'_> {
         let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
         let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
         let sum_next = model.spec().cooperation == Cooperation::MeanField;
-        let fused = model.is_local_sphere();
         exec.map_chunks(chunk, parts, stage_sums, |c, ((mut nq, mut np), (mut aq, mut ap))| {
             let base = c * chunk;
             let r = base..base + nq.len();
-            let kinetic = if fused {
-                let chunk = StageChunk {
-                    input: [input.q.slices().range(r.clone()), input.p.slices().range(r.clone())],
-                    y: [y.q.slices().range(r.clone()), y.p.slices().range(r)],
-                    next: [nq.reborrow(), np.reborrow()],
-                    acc: [aq, ap],
-                };
-                if first {
-                    stage_chunk::<true>(model, &stage, vector_unit, h, chunk)
-                } else {
-                    stage_chunk::<false>(model, &stage, vector_unit, h, chunk)
+            let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
+                let (i, j) = (base + start, start..start + len);
+                let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
+                let yp = yp.range(i..i + len);
+                let (nq, np, aq, ap) =
+                    (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                let dp = block.a();
+                for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
+                    stage_update(vector_unit, n, a, y, d, h, first);
                 }
-            } else {
-                for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
-                    let (i, j) = (base + start, start..start + len);
-                    let (dq, yq, yp) =
-                        (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
-                    let yp = yp.range(i..i + len);
-                    let (nq, np, aq, ap) =
-                        (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-                    let dp = block.a();
-                    for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
-                        stage_update(vector_unit, n, a, y, d, h, first);
-                    }
-                    for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
-                        stage_update(vector_unit, n, a, y, d, h, first);
-                    }
-                })
-            };
+                for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
+                    stage_update(vector_unit, n, a, y, d, h, first);
+                }
+            });
             (kinetic, if sum_next { chunk_sum(nq.as_slices()) } else { Vec3::zeros() })
         });
         self.sum = sum_next.then(|| combine_chunk_sums(stage_sums.iter().map(|(_, s)| s)));
@@ -157,32 +139,22 @@ impl Pass<'_> {
         let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
         let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
         let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
-        let fused = model.is_local_sphere();
         let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {
             let base = c * chunk;
             let r = base..base + yq.len();
-            let kinetic = if fused {
-                let chunk = FinalChunk {
-                    input: [input.q.slices().range(r.clone()), input.p.slices().range(r)],
-                    acc: [aq.as_slices(), ap.as_slices()],
-                    y: [yq.reborrow(), yp.reborrow()],
-                };
-                final_chunk(model, &stage, vector_unit, h6, chunk)
-            } else {
-                for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
-                    let (i, j) = (base + start, start..start + len);
-                    let dq = input.p.slices().range(i..i + len);
-                    let (yq, yp, aq, ap) =
-                        (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-                    let dp = block.a();
-                    for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
-                        final_update(vector_unit, y, a, d, h6);
-                    }
-                    for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
-                        final_update(vector_unit, y, a, d, h6);
-                    }
-                })
-            };
+            let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
+                let (i, j) = (base + start, start..start + len);
+                let dq = input.p.slices().range(i..i + len);
+                let (yq, yp, aq, ap) =
+                    (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                let dp = block.a();
+                for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
+                    final_update(vector_unit, y, a, d, h6);
+                }
+                for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
+                    final_update(vector_unit, y, a, d, h6);
+                }
+            });
             // The chunk is still in cache: hashing it now costs a fraction of a later pass.
             let h = if hash { chunk_hash(vector_unit, yq.as_slices(), yp.as_slices()) } else { 0 };
             (kinetic, h)

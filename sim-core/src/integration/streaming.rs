@@ -6,8 +6,8 @@
 //! each can be recomputed from `y` alone: `q̄_1` and `q̄_2` need `y` (pass 0), `q̄_3` one
 //! evaluation of the right-hand side per agent (pass 1), `q̄_4` two (pass 2); the last pass runs
 //! all four stages of a block of agents in L1 and writes `y`. That is 7 evaluations instead of
-//! 4, but the agents' data cross memory 5 times (4 reads and 1 write of `y`) instead of about 23
-//! (stage buffers, accumulators and the means' passes, see [`super::stages`]).
+//! 4, but the agents' data cross memory 5 times (4 reads and 1 write of `y`) instead of about 15
+//! (stage velocities and accumulators, see [`super::fused`]).
 //!
 //! Every value is computed by the same expression, and every sum in the same order, as in the
 //! stage passes of [`super::stages`], so the bits are the same (`sim-core/tests/threads.rs`).
