@@ -16,7 +16,7 @@ pool of `--threads` workers (TBB layer). For every N the runs are interleaved ro
 (sim-core 1 t, sim-core T t, Numba 1 t, Numba T t; the order rotates each round), `--repeat`
 rounds, and the medians are printed: agent-steps per second of the integration alone (sim-core's
 own `integration` figure; for Numba the call of the compiled step loop), and sim-core / Numba per
-thread count, also as the median of the per-round ratios. On a shared host, `--idle-gate S` waits
+thread count, also as the median of the per-round ratios, and the ratios of the best rounds. On a shared host, `--idle-gate S` waits
 (up to S s) before each timed run until no other work is running, and the 1-thread runs are also
 rated by CPU time (sim-server's CPU time minus that of a run of 0 steps; Numba's thread time),
 which a busy neighbour disturbs less.
@@ -268,6 +268,10 @@ def main():
                      + f" (med {statistics.median(per_round1):.2f}); {t_threads}t "
                      + ",".join(f"{x:.2f}" for x in per_roundT) + f" (med {statistics.median(per_roundT):.2f})")
             print(line, flush=True)
+            best = {k: max(v) for k, v in rates.items()}
+            print(f"#   best rounds (a neighbour only ever slows a run down): core {best['c1']:.3e} / {best['cT']:.3e}, "
+                  f"numba {best['n1']:.3e} / {best['nT']:.3e}; core/numba 1t {best['c1'] / best['n1']:.2f}, "
+                  f"{t_threads}t {best['cT'] / best['nT']:.2f}", flush=True)
             print(f"#   1 thread by CPU time (robust to a shared core): core {cmed['c1']:.3e}, numba {cmed['n1']:.3e}, "
                   f"core/numba {cmed['c1'] / cmed['n1']:.2f}; load {load0:.2f} -> {load1:.2f}", flush=True)
             if args.numpy:
