@@ -49,6 +49,7 @@ impl Rk4 {
             (combine_kinetic(kinetic), combine_chunk_sums(sum))
         };
 
+        // Stage 1's positions are y_q itself: no `before`, no `h[0]`.
         let (kinetic, sum) = pass(&s1, [&y.p, &y.p], [0.0, half], p2, true);
         let k1 = model.small_derivative(y, &s1, kinetic);
         small_stage(a, y, half, &k1);

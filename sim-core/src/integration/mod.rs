@@ -137,12 +137,11 @@ impl Rk4 {
             (false, true) => (0, n),
             (false, false) => (n, 0),
         };
-        let vectors = |n| Vectors::zeros(n);
         Some(Rk4 {
             inputs: [State::zeros_like(general), State::zeros_like(general)],
-            acc_q: vectors(general),
-            acc_p: vectors(general + local),
-            velocities: [vectors(local), vectors(local), vectors(local)],
+            acc_q: Vectors::zeros(general),
+            acc_p: Vectors::zeros(general + local),
+            velocities: [Vectors::zeros(local), Vectors::zeros(local), Vectors::zeros(local)],
             scratch: Scratch::new(general + local, model.chunk()),
             streaming: streaming.then(|| Partials::new(n, model.chunk())),
             hashes: ChunkHashes::default(),
