@@ -1,9 +1,10 @@
 //! Classical RK4 with a fixed step on the whole state (target, agents, moving frame), in one of
 //! two schedules that give the same bits ([`Schedule`]): one pass over the agents per stage
-//! ([`stages`], and [`fused`] for the mean field on the sphere) and [`streaming`] (the four stages of each block of agents at once, for the
-//! mean field on the sphere at large N). Both take their blocks, lanes and summation orders from
-//! [`blocks`] and their update formulas from [`updates`]; the model ([`crate::model`]) gives the
-//! right-hand side of one agent and knows nothing of either.
+//! ([`stages`], and [`fused`] for the mean field on the sphere) and [`streaming`] (the four
+//! stages of each block of agents at once, for the mean field on the sphere at large N). Both
+//! take their blocks, lanes and summation orders from [`blocks`] and their update formulas from
+//! [`updates`]; the model ([`crate::model`]) gives the right-hand side of one agent and knows
+//! nothing of either.
 //!
 //! The arithmetic is written out term by term in the classical order (`y + h·k`, then
 //! `y + (((k1 + 2 k2) + 2 k3) + k4)·h/6`), so the bits are those of the textbook scheme. All
