@@ -82,8 +82,6 @@ pub struct World {
     held: Vec3,
     rk4: Rk4,
     exec: Exec,
-    /// The chunk hashes the last step left in `rk4` describe `state`.
-    hashes_current: bool,
 }
 
 impl World {
@@ -106,7 +104,7 @@ impl World {
         if let Some(unit) = config.vector_unit {
             exec = exec.with_unit(unit)?;
         }
-        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec, hashes_current: false })
+        Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec })
     }
 
     /// Advances one step. Cannot fail: non-finite values or drift show up in the diagnostics.
@@ -120,10 +118,10 @@ impl World {
             _ => Input::Law(law),
         };
         rk4.step(model, input, t, dt, state, exec);
-        // Projection moves the agents after the pass that hashed them.
-        self.hashes_current = !self.config.projection;
         if self.config.projection {
+            // It moves the agents after the pass that hashed and summed them.
             self.state.project();
+            self.rk4.forget();
         }
         self.step += 1;
     }
@@ -197,7 +195,7 @@ impl World {
         self.state = state;
         self.step = step;
         self.held = held;
-        self.hashes_current = false;
+        self.rk4.forget();
         Ok(())
     }
 
@@ -221,9 +219,7 @@ impl World {
     /// in cache (the same value).
     pub fn state_hash(&self) -> u64 {
         match self.rk4.chunk_hashes() {
-            Some(chunks) if self.hashes_current => {
-                crate::diagnostics::state_hash_of_chunks(self.exec.checked_unit(), &self.state, chunks)
-            }
+            Some(chunks) => crate::diagnostics::state_hash_of_chunks(self.exec.checked_unit(), &self.state, chunks),
             _ => crate::diagnostics::state_hash_on(&self.state, &self.exec),
         }
     }
@@ -233,7 +229,6 @@ impl World {
     /// O(N) paths do so; elsewhere the hash is computed when asked, as without it.
     pub fn hash_every_step(&mut self, on: bool) {
         self.rk4.set_hashing(&self.model, on);
-        self.hashes_current = false;
     }
 }
 

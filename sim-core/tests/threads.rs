@@ -142,6 +142,41 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
 }
 
 #[test]
+fn the_positions_summed_in_a_steps_last_pass_are_the_next_steps_sum() {
+    // The last pass sums the new positions for the next step's first mean. A world that restores
+    // its own state before every step has forgotten them and sums them afresh; a world given
+    // another state must not step it with the old sum.
+    for (overrides, threads) in [
+        (vec!["random.n=2500"], 2),
+        (vec!["random.n=2100", "law=paper", "projection=true"], 1),
+        (vec!["random.n=3000", "model=flat", "law=target"], 3),
+        (vec!["random.n=700", "psi=1.0", "k0=10.0"], 2),
+    ] {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+        sc.step.threads = threads;
+        let mut carried = sc.world().unwrap();
+        let mut afresh = sc.world().unwrap();
+        carried.step_n(6);
+        for _ in 0..6 {
+            afresh.restore(afresh.state().clone(), afresh.step_index(), afresh.held_input()).unwrap();
+            afresh.step();
+        }
+        assert_eq!(carried.state(), afresh.state(), "{overrides:?}: carried against afresh");
+
+        let mut parts = carried.state().to_parts();
+        parts.q[0] *= 2.0;
+        let moved = State::from_parts(parts, InitialMode::Raw).unwrap();
+        let mut new = sc.world().unwrap();
+        for w in [&mut carried, &mut new] {
+            w.restore(moved.clone(), 6, sim_core::Vec3::zeros()).unwrap();
+            w.step_n(2);
+        }
+        assert_eq!(carried.state(), new.state(), "{overrides:?}: a restored state stepped with its own sum");
+    }
+}
+
+#[test]
 fn the_state_hash_sees_a_single_bit() {
     let (h, state) = run(&["random.n=3000"], 2, 1);
     // `h` came from a world on 2 threads; the serial hash agrees.

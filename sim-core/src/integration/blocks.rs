@@ -154,6 +154,18 @@ impl Block {
     }
 }
 
+/// What the last pass of a step learns of one chunk of the state it writes, while the chunk is
+/// in cache.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct FinalChunkSums {
+    /// The kinetic sum of stage 4.
+    pub(crate) kinetic: f64,
+    /// The sum of the new positions ([`chunk_sum`]), when the next step needs it.
+    pub(crate) positions: Vec3,
+    /// The state hash's chunk hash, when hashing is on.
+    pub(crate) hash: u64,
+}
+
 /// Per-stage working memory of the right-hand side: the directions `q/|q|` for the flocking term
 /// and the per-chunk partials of every reduction.
 #[derive(Debug, Clone, Default)]
@@ -163,6 +175,8 @@ pub(crate) struct Scratch {
     pub(crate) kinetic: Vec<f64>,
     /// Per chunk of a stage pass: the kinetic sum and the sum of the positions it wrote.
     pub(crate) stage_sums: Vec<(f64, Vec3)>,
+    /// Per chunk of a step's last pass.
+    pub(crate) finals: Vec<FinalChunkSums>,
 }
 
 impl Scratch {
@@ -174,6 +188,7 @@ impl Scratch {
             sums: vec![Vec3::zeros(); k],
             kinetic: vec![0.0; k],
             stage_sums: vec![(0.0, Vec3::zeros()); k],
+            finals: vec![FinalChunkSums::default(); k],
         }
     }
 }

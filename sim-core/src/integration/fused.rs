@@ -18,9 +18,11 @@
 // One parameter per array, on purpose (above).
 #![allow(clippy::too_many_arguments)]
 
-use super::blocks::{combine_chunk_sums, combine_kinetic, prepare, KineticLanes, OrderedSum, Scratch};
+use super::blocks::{
+    chunk_sum, combine_chunk_sums, combine_kinetic, prepare, FinalChunkSums, KineticLanes, OrderedSum,
+};
 use super::updates::{small_final, small_stage};
-use super::{ChunkHashes, Input, Rk4};
+use super::{combine_finals, Input, Rk4};
 use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
 use crate::model::{LocalAgent, LocalLoop, Model, Stage};
@@ -30,7 +32,8 @@ use crate::state::State;
 use crate::vectors::{Slices, SlicesMut, Vectors};
 
 impl Rk4 {
-    /// One step on [`super::Schedule::Stages`] for a local-sphere model.
+    /// One step on [`super::Schedule::Stages`] for a local-sphere model, with the last step's sum
+    /// of the positions when it left one.
     pub(super) fn step_local(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
         let (half, h6) = (0.5 * dt, dt / 6.0);
         // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
@@ -40,7 +43,7 @@ impl Rk4 {
         let [p2, p3, p4] = &mut self.velocities;
         let (acc_p, scratch, hashes) = (&mut self.acc_p, &mut self.scratch, &mut self.hashes);
         debug_assert_eq!(model.chunk(), CHUNK, "the mean field's chunks are CHUNK agents");
-        let s1 = prepare(model, &input.at(t), y, scratch, None, exec);
+        let s1 = prepare(model, &input.at(t), y, scratch, self.positions.take(), exec);
         let mut pass = |stage: &Stage, from: [&Vectors; 2], h: [f64; 2], next: &mut Vectors, first: bool| {
             let sums = &mut scratch.stage_sums;
             let velocities = StageVelocities { before: from[0], now: from[1], next, acc: &mut *acc_p };
@@ -65,8 +68,9 @@ impl Rk4 {
         small_stage(a, y, dt, &k3);
 
         let s4 = stage_of_sum(model, &input.at(t + dt), a, sum);
-        let kinetic = final_pass(model, &s4, exec, y, [p2, p3, p4], acc_p, [dt, h6], scratch, hashes);
-        hashes.fresh = hashes.on;
+        final_pass(model, &s4, exec, y, [p2, p3, p4], acc_p, [dt, h6], &mut scratch.finals, hashes.on);
+        let (kinetic, positions) = combine_finals(&scratch.finals, hashes);
+        self.positions = Some(positions);
         let k4 = model.small_derivative(a, &s4, kinetic);
         small_final(y, [&k1, &k2, &k3, &k4], h6);
     }
@@ -119,8 +123,8 @@ fn stage_pass(
     });
 }
 
-/// Stage 4, `y` updated in place: returns the kinetic sum, and leaves the state hash's chunk
-/// hashes in `hashes` when they are on.
+/// Stage 4, `y` updated in place: per chunk, the kinetic sum, the sum of the new positions (the
+/// next step's first mean) and, if `hash`, the state hash's chunk hash, into `finals`.
 fn final_pass(
     model: &Model,
     stage: &Stage,
@@ -129,29 +133,19 @@ fn final_pass(
     [p2, p3, p4]: [&Vectors; 3],
     acc: &Vectors,
     h: [f64; 2],
-    scratch: &mut Scratch,
-    hashes: &mut ChunkHashes,
-) -> f64 {
-    let (unit, hash) = (exec.checked_unit(), hashes.on);
-    let run = |c: usize, (mut yq, mut yp): (SlicesMut<'_>, SlicesMut<'_>)| {
+    finals: &mut [FinalChunkSums],
+    hash: bool,
+) {
+    let unit = exec.checked_unit();
+    exec.map_chunks(CHUNK, (&mut y.q, &mut y.p), finals, |c, (mut yq, mut yp)| {
         let r = c * CHUNK..c * CHUNK + yq.len();
         let read = |v| part(v, &r);
         let chunk = FinalChunk { y: [yq.reborrow(), yp.reborrow()], p: [read(p2), read(p3), read(p4)], acc: read(acc) };
         let kinetic = final_chunk(model, stage, unit, h, chunk);
-        // The chunk is still in cache: hashing it now costs a fraction of a later pass.
-        (kinetic, if hash { chunk_hash(unit, yq.as_slices(), yp.as_slices()) } else { 0 })
-    };
-    let kinetic = &mut scratch.kinetic;
-    if hash {
-        exec.map_chunks(CHUNK, (&mut y.q, &mut y.p), &mut hashes.finals, run);
-        for ((k, h), (e, x)) in kinetic.iter_mut().zip(hashes.hashes.iter_mut()).zip(hashes.finals.iter()) {
-            *k = *e;
-            *h = *x;
-        }
-    } else {
-        exec.map_chunks(CHUNK, (&mut y.q, &mut y.p), kinetic, |c, parts| run(c, parts).0);
-    }
-    combine_kinetic(&*kinetic)
+        // The chunk is still in cache: summing and hashing it now costs a fraction of a pass.
+        let (q, p) = (yq.as_slices(), yp.as_slices());
+        FinalChunkSums { kinetic, positions: chunk_sum(q), hash: if hash { chunk_hash(unit, q, p) } else { 0 } }
+    });
 }
 
 /// The vectors `r` of `v`.

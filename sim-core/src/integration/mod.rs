@@ -21,7 +21,7 @@ use crate::model::Model;
 use crate::parallel::Exec;
 use crate::state::State;
 use crate::vectors::Vectors;
-use blocks::Scratch;
+use blocks::{FinalChunkSums, Scratch};
 use streaming::Partials;
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
@@ -41,6 +41,12 @@ pub(crate) struct Rk4 {
     streaming: Option<Partials>,
     /// The hashes of the agents' chunks after the last step, when [`Rk4::set_hashing`] is on.
     hashes: ChunkHashes,
+    /// The sum of the positions the last step wrote, when its last pass took it: the next
+    /// step's first mean, without a pass of its own.
+    positions: Option<Vec3>,
+    /// The state is the one the last step wrote, so that `hashes` and `positions` describe it
+    /// (until [`Rk4::forget`]).
+    fresh: bool,
 }
 
 /// The state hash's chunk hashes, computed in the step's last pass while the agents are in cache.
@@ -48,11 +54,19 @@ pub(crate) struct Rk4 {
 struct ChunkHashes {
     /// Asked for, and possible: the pass chunks are the hash's chunks.
     on: bool,
-    /// `hashes` hold the state after the last step.
-    fresh: bool,
     hashes: Vec<u64>,
-    /// Per chunk of the last pass: (kinetic sum, hash).
-    finals: Vec<(f64, u64)>,
+}
+
+/// The sums of a step's last pass combined in chunk order: the kinetic sum and the new
+/// positions' sum; the chunk hashes kept in `hashes` when they are on.
+fn combine_finals(finals: &[FinalChunkSums], hashes: &mut ChunkHashes) -> (f64, Vec3) {
+    if hashes.on {
+        for (h, f) in hashes.hashes.iter_mut().zip(finals) {
+            *h = f.hash;
+        }
+    }
+    let kinetic = blocks::combine_kinetic(finals.iter().map(|f| &f.kinetic));
+    (kinetic, blocks::combine_chunk_sums(finals.iter().map(|f| &f.positions)))
 }
 
 /// How the agents' RK4 stages are organised. Both give the same bits.
@@ -146,6 +160,8 @@ impl Rk4 {
             scratch: Scratch::new(general + local, model.chunk()),
             streaming: streaming.then(|| Partials::new(n, model.chunk())),
             hashes: ChunkHashes::default(),
+            positions: None,
+            fresh: false,
         })
     }
 
@@ -154,15 +170,20 @@ impl Rk4 {
     pub(crate) fn set_hashing(&mut self, model: &Model, on: bool) {
         let on = on && model.chunk() == crate::parallel::CHUNK;
         let k = crate::parallel::n_chunks(model.n(), crate::parallel::CHUNK);
-        // The stage passes carry (kinetic, hash) per chunk out of the last pass; streaming
-        // carries its own.
-        let finals = if on && self.streaming.is_none() { k } else { 0 };
-        self.hashes = ChunkHashes { on, fresh: false, hashes: vec![0; k], finals: vec![(0.0, 0); finals] };
+        self.hashes = ChunkHashes { on, hashes: vec![0; k] };
+        self.fresh = false;
     }
 
-    /// The chunk hashes of the state the last step produced, if the step computed them.
+    /// The chunk hashes of the state the last step produced, if the step computed them and
+    /// nothing has changed the state since.
     pub(crate) fn chunk_hashes(&self) -> Option<&[u64]> {
-        self.hashes.fresh.then_some(&self.hashes.hashes[..])
+        (self.fresh && self.hashes.on).then_some(&self.hashes.hashes[..])
+    }
+
+    /// Forgets what the last step learnt of the state it wrote: the caller has changed the state
+    /// since (a projection, a restore).
+    pub(crate) fn forget(&mut self) {
+        self.fresh = false;
     }
 
     /// The schedule in use ([`Schedule::Stages`] or [`Schedule::Streaming`]).
@@ -174,8 +195,15 @@ impl Rk4 {
         }
     }
 
-    /// Advances `y` from time `t` to `t + dt`; the bits do not depend on `exec`'s threads.
+    /// Advances `y` from time `t` to `t + dt`; the bits do not depend on `exec`'s threads, nor
+    /// on whether the last step's sums were carried over ([`Rk4::forget`]): a carried sum is
+    /// the one the step would take, from the same positions in the same order.
     pub(crate) fn step(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
+        // What is left of the last step describes `y` only if `fresh`; the stage passes take it.
+        if !self.fresh {
+            self.positions = None;
+        }
+        self.fresh = false;
         if self.streaming.is_some() {
             self.step_streaming(model, input, t, dt, y, exec)
         } else if model.is_local_sphere() {
@@ -183,5 +211,6 @@ impl Rk4 {
         } else {
             self.step_stages(model, input, t, dt, y, exec)
         }
+        self.fresh = true;
     }
 }

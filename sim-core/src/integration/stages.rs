@@ -5,25 +5,32 @@
 //! data stream through memory four times per step, not eight. [`Model::derivative`] is its first
 //! pass without the updates.
 
-use super::blocks::{chunk_sum, combine_chunk_sums, combine_kinetic, for_blocks, prepare, Scratch};
+use super::blocks::{chunk_sum, combine_chunk_sums, combine_kinetic, for_blocks, prepare, FinalChunkSums, Scratch};
 use super::updates::{final_update, small_final, small_stage, stage_update};
-use super::{ChunkHashes, Input, Rk4};
+use super::{combine_finals, ChunkHashes, Input, Rk4};
 use crate::diagnostics::chunk_hash;
 use crate::geometry::Vec3;
 use crate::model::{Cooperation, Model, Small};
 use crate::parallel::{n_chunks, Exec};
 use crate::state::State;
-use crate::vectors::{SlicesMut, Vectors};
+use crate::vectors::Vectors;
 
 impl Rk4 {
-    /// One step on [`super::Schedule::Stages`].
+    /// One step on [`super::Schedule::Stages`], with the last step's sum of the positions when
+    /// it left one.
     pub(super) fn step_stages(&mut self, model: &Model, input: Input<'_>, t: f64, dt: f64, y: &mut State, exec: &Exec) {
         let half = 0.5 * dt;
         // Stages 2 and 3 share their time: the target law (sin, cos) is evaluated three times.
         let u_half = input.at(t + half);
         let [a, b] = &mut self.inputs;
-        let mut pass =
-            Pass { model, acc_q: &mut self.acc_q, acc_p: &mut self.acc_p, scratch: &mut self.scratch, exec, sum: None };
+        let mut pass = Pass {
+            model,
+            acc_q: &mut self.acc_q,
+            acc_p: &mut self.acc_p,
+            scratch: &mut self.scratch,
+            exec,
+            sum: self.positions.take(),
+        };
         let k1 = pass.stage(&input.at(t), y, y, a, half, true);
         small_stage(a, y, half, &k1);
         let k2 = pass.stage(&u_half, a, y, b, half, false);
@@ -31,9 +38,8 @@ impl Rk4 {
         let k3 = pass.stage(&u_half, b, y, a, dt, false);
         small_stage(a, y, dt, &k3);
         let h6 = dt / 6.0;
-        let hashes = &mut self.hashes;
-        let k4 = pass.last(&input.at(t + dt), a, y, h6, hashes);
-        hashes.fresh = hashes.on;
+        let (k4, positions) = pass.last(&input.at(t + dt), a, y, h6, &mut self.hashes);
+        self.positions = positions;
         small_final(y, [&k1, &k2, &k3, &k4], h6);
     }
 }
@@ -90,7 +96,8 @@ struct Pass<'a> {
     acc_p: &'a mut Vectors,
     scratch: &'a mut Scratch,
     exec: &'a Exec,
-    /// The sum of the positions the last pass wrote (the next stage's input), for its mean.
+    /// The sum of the positions the last pass wrote (the next stage's input), for its mean; or
+    /// of the step's start, carried over from the last step.
     sum: Option<Vec3>,
 }
 
@@ -129,17 +136,25 @@ impl Pass<'_> {
         model.small_derivative(input, &stage, combine_kinetic(stage_sums.iter().map(|(k, _)| k)))
     }
 
-    /// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place.
-    fn last(&mut self, u: &Vec3, input: &State, y: &mut State, h6: f64, hashes: &mut ChunkHashes) -> Small {
+    /// Stage 4: `k_4 = f(input)` and `y ← y + (acc + k_4)·h6`, in place; with the sum of the
+    /// new positions when the model's mean needs it (for the next step).
+    fn last(
+        &mut self,
+        u: &Vec3,
+        input: &State,
+        y: &mut State,
+        h6: f64,
+        hashes: &mut ChunkHashes,
+    ) -> (Small, Option<Vec3>) {
         let (model, exec) = (self.model, self.exec);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
         let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
-        let Scratch { directions, kinetic, .. } = scratch;
+        let Scratch { directions, finals, .. } = scratch;
         let directions: &[Vec3] = directions;
         let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
+        let sum_next = model.spec().cooperation == Cooperation::MeanField;
         let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
-        let finals = if hash { &mut hashes.finals[..] } else { &mut [][..] };
-        let run = |c: usize, ((mut yq, mut yp), (mut aq, mut ap)): ChunkParts<'_>| {
+        exec.map_chunks(chunk, parts, finals, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
             let base = c * chunk;
             let r = base..base + yq.len();
             let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
@@ -155,30 +170,15 @@ impl Pass<'_> {
                     final_update(vector_unit, y, a, d, h6);
                 }
             });
-            // The chunk is still in cache: hashing it now costs a fraction of a later pass.
-            let h = if hash { chunk_hash(vector_unit, yq.as_slices(), yp.as_slices()) } else { 0 };
-            (kinetic, h)
-        };
-        if hash {
-            exec.map_chunks(
-                chunk,
-                parts,
-                finals,
-                |c, parts: ((SlicesMut<'_>, SlicesMut<'_>), (SlicesMut<'_>, SlicesMut<'_>))| run(c, parts),
-            );
-            for ((k, h), (e, x)) in kinetic.iter_mut().zip(hashes.hashes.iter_mut()).zip(hashes.finals.iter()) {
-                *k = *e;
-                *h = *x;
-            }
-        } else {
-            exec.map_chunks(chunk, parts, kinetic, |c, parts| run(c, parts).0);
-        }
-        model.small_derivative(input, &stage, combine_kinetic(&*kinetic))
+            // The chunk is still in cache: summing and hashing it now costs a fraction of a pass.
+            let (q, p) = (yq.as_slices(), yp.as_slices());
+            let positions = if sum_next { chunk_sum(q) } else { Vec3::zeros() };
+            FinalChunkSums { kinetic, positions, hash: if hash { chunk_hash(vector_unit, q, p) } else { 0 } }
+        });
+        let (kinetic, positions) = combine_finals(finals, hashes);
+        (model.small_derivative(input, &stage, kinetic), sum_next.then_some(positions))
     }
 }
-
-/// A chunk of the last pass: the state's q and p, the accumulators' q and p.
-type ChunkParts<'a> = ((SlicesMut<'a>, SlicesMut<'a>), (SlicesMut<'a>, SlicesMut<'a>));
 
 /// The three components of four arrays, component by component.
 #[inline(always)]

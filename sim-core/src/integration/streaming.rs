@@ -53,7 +53,6 @@ impl Rk4 {
         let partials = self.streaming.as_mut().expect("the streaming schedule has its partials");
         let hashes = self.hashes.on.then_some(&mut self.hashes.hashes[..]);
         step(model, &mut stages, dt, y, partials, exec, hashes);
-        self.hashes.fresh = self.hashes.on;
         let [k1, k2, k3, k4] = &stages.small;
         small_final(y, [k1, k2, k3, k4], dt / 6.0);
     }
