@@ -7,7 +7,8 @@ that both write the same final states bit for bit (the contract every optimisati
 
 Rates are agent-steps per second of `sim-server run`'s own integration figure (wall time); with
 1 thread also by CPU time (the process's minus that of a 0-step run), which a busy neighbour
-disturbs less. B/A > 1 means B is faster.
+disturbs less; and the ratio of the best rounds, since a busy neighbour only ever slows a round down.
+B/A > 1 means B is faster.
 """
 import argparse
 import os
@@ -83,8 +84,9 @@ def main():
                         cpu[k].append(n * steps / max(1e-9, c - setup[k]))
                 ma, mb = statistics.median(rates["A"]), statistics.median(rates["B"])
                 per = statistics.median(b / a for a, b in zip(rates["A"], rates["B"]))
+                best = max(rates["B"]) / max(rates["A"])
                 line = (f"N = {n:>8}, {steps:>4} steps, {threads} t: A {ma:.3e}  B {mb:.3e}  B/A {mb / ma:.2f} "
-                        f"(per round {per:.2f})")
+                        f"(per round {per:.2f}, best rounds {best:.2f})")
                 if threads == 1:
                     ca, cb = statistics.median(cpu["A"]), statistics.median(cpu["B"])
                     line += f"; by CPU time A {ca:.3e}  B {cb:.3e}  B/A {cb / ca:.2f}"
