@@ -14,6 +14,9 @@ Variants (numba_sphere.make_integrator):
                + stage_update)
   split-mean   each stage's mean in a pass of its own over the positions (sim-core's chunked_sum)
   split-both   both: sim-core's organisation, in Numba
+  velocities   the peer given sim-core's session-6 change (fused.rs): only the stage velocities
+               stored, the stage positions recomputed; mean summed serially
+  vel-lanes    the same with the mean summed in 8 lanes
 Rates are agent-steps per second of CPU time of the calling thread (1 thread: robust to a shared
 core) or of wall time (--threads > 1), medians of --repeat interleaved rounds.
 """
@@ -45,12 +48,14 @@ numba_sphere._early_options(["--threads", str(ARGS.threads)])
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-VARIANTS = {  # (serial_mean, split_update, split_mean)
-    "fused": (True, False, False),
-    "lanes": (False, False, False),
-    "split-update": (True, True, False),
-    "split-mean": (True, False, True),
-    "split-both": (True, True, True),
+VARIANTS = {  # (serial_mean, split_update, split_mean, velocities)
+    "fused": (True, False, False, False),
+    "lanes": (False, False, False, False),
+    "split-update": (True, True, False, False),
+    "split-mean": (True, False, True, False),
+    "split-both": (True, True, True, False),
+    "velocities": (True, False, False, True),
+    "vel-lanes": (False, False, False, True),
 }
 P = dict(c_q=5.0, c_p=1.0, sigma=1.0, a=0.5)
 
@@ -85,10 +90,8 @@ def core_run(n, steps, init, out=None):
 def main():
     runs = {}
     for name, v in VARIANTS.items():
-        numba_sphere.warm_up("exact", argparse.Namespace(dt=0.01, serial_mean=v[0],
-                                                         split={(False, False): "none", (True, False): "update",
-                                                                (False, True): "mean", (True, True): "both"}[v[1:]],
-                                                         **P))
+        split = {(False, False): "none", (True, False): "update", (False, True): "mean", (True, True): "both"}[v[1:3]]
+        numba_sphere.warm_up("exact", argparse.Namespace(dt=0.01, serial_mean=v[0], split=split, velocities=v[3], **P))
         runs[name] = numba_sphere.integrator("exact", *v)
     numba.set_num_threads(ARGS.threads)
     print(f"# numba {numba.__version__}, layer {numba.threading_layer()}, {ARGS.threads} thread(s), "
@@ -125,13 +128,18 @@ def main():
             core = np.array([[float(x) for x in r.split(",")[3:9]] for r in lines[1:]
                              if r.startswith(last + ",") and ",target," not in r])
             same = {k: bool(np.array_equal(core, v.T)) for k, v in finals.items()}
+            # The serial-mean variants are one arithmetic in other orders of memory: the same bits
+            # as `fused`, over any number of steps (sim-core's agree only for the first 24 steps:
+            # its sin and cos are not glibc's, BENCHMARKS.md session 6).
+            as_fused = {k: bool(np.array_equal(finals["fused"], v)) for k, v in finals.items() if VARIANTS[k][0]}
             med = {k: statistics.median(v) for k, v in rates.items()}
             base = med["fused"]
             print(f"N = {n}, {steps} steps:")
             for k in names:
                 per = [a / b for a, b in zip(rates[k], rates["fused"])]
                 print(f"  {k:>12} {med[k]:10.3e}  / fused {med[k] / base:5.2f} (per round median "
-                      f"{statistics.median(per):.2f})" + (f"  bits = sim-core: {same[k]}" if k in same else ""),
+                      f"{statistics.median(per):.2f})" + (f"  bits = sim-core: {same[k]}" if k in same else "")
+                      + (f", = fused: {as_fused[k]}" if k in as_fused else ""),
                       flush=True)
     print(f"# load {os.getloadavg()[0]:.2f}")
 

@@ -111,7 +111,7 @@ def read_states(path):
     return int(step0), np.array(f(target)), y
 
 
-def make_integrator(law, serial_mean=False, split_update=False, split_mean=False):
+def make_integrator(law, serial_mean=False, split_update=False, split_mean=False, velocities=False):
     """The compiled step loop for one control law (a compile-time constant, as sim-core's const
     generic LAW: the agent loop has no branches). `serial_mean`: sum each chunk's positions in
     one running sum, sim-core's order (then the result is sim-core's, bit for bit), instead of
@@ -122,7 +122,12 @@ def make_integrator(law, serial_mean=False, split_update=False, split_mean=False
     `split_update`: the agent loop stores the accelerations of 64 agents (sim-core's Block) and
     a second loop over them does the RK4 update; `split_mean`: each stage's mean is summed in a
     pass of its own over the positions before the stage (sim-core's `chunked_sum`), not in the
-    previous stage's pass."""
+    previous stage's pass.
+
+    `velocities`: sim-core's own change of session 6 (`fused.rs`), given to the peer: the stage
+    passes store only the stage velocities p2, p3, p4 and the velocities' accumulator, and
+    recompute the stage positions `y_q + c_s h p_(s-1)` and the positions' `k1 + 2 k2 + 2 k3`
+    `((y_p + 2 p2) + 2 p3)` from them (the same expressions, so the same bits)."""
 
     @njit(inline="always", **JIT)
     def stage_frame(t, a, small, f):
@@ -158,62 +163,69 @@ def make_integrator(law, serial_mean=False, split_update=False, split_mean=False
         dsmall[15] = c_p * kinetic_total * inv_n
 
     @njit(inline="always", **JIT)
+    def stage_constants(f):
+        """What every agent of a stage reads of f (loaded once, before the agents' loop)."""
+        qgx, qgy, qgz, pgx, pgy, pgz = f[QG], f[QG + 1], f[QG + 2], f[PG], f[PG + 1], f[PG + 2]
+        return (qgx, qgy, qgz, pgx, pgy, pgz, f[W], f[W + 1], f[W + 2], f[WD], f[WD + 1], f[WD + 2],
+                f[MEAN], f[MEAN + 1], f[MEAN + 2], f[FR], f[FR + 1], f[FR + 2], f[FR + 3], f[FR + 4],
+                f[FR + 5], f[FR + 6], f[FR + 7], f[FR + 8], qgx * pgx + qgy * pgy + qgz * pgz)
+
+    @njit(inline="always", **JIT)
+    def accel(qx, qy, qz, px, py, pz, k, c_q, c_p):
+        """The acceleration of one agent at (q, p) and its kinetic term (sim-core's
+        `sphere_terms`, term by term), `k` the stage's constants."""
+        (qgx, qgy, qgz, pgx, pgy, pgz, wx, wy, wz, vx_, vy_, vz_, mx, my, mz,
+         s0x, s0y, s0z, s1x, s1y, s1z, s2x, s2y, s2z, qgpg) = k
+        qq = qx * qx + qy * qy + qz * qz
+        cen = -(px * px + py * py + pz * pz) / qq
+        ax, ay, az = qx * cen, qy * cen, qz * cen
+        # cooperation: sigma (|q|^2 qbar - <q, qbar> q), f[MEAN] = sigma qbar
+        qm = qx * mx + qy * my + qz * mz
+        ax, ay, az = ax + (mx * qq - qx * qm), ay + (my * qq - qy * qm), az + (mz * qq - qz * qm)
+        # bonding: c_q (|q|^2 q_g - <q, q_g> q)
+        qqg = qx * qgx + qy * qgy + qz * qgz
+        ax += (qgx * qq - qx * qqg) * c_q
+        ay += (qgy * qq - qy * qqg) * c_q
+        az += (qgz * qq - qz * qqg) * c_q
+        # alignment: c_p (P_{q_g -> q}(p_g) - p)
+        gq = qgx * qx + qgy * qy + qgz * qz
+        qpg = qx * pgx + qy * pgy + qz * pgz
+        ax += ((pgx * gq + qx * qgpg) - qgx * qpg - px) * c_p
+        ay += ((pgy * gq + qy * qgpg) - qgy * qpg - py) * c_p
+        az += ((pgz * gq + qz * qgpg) - qgz * qpg - pz) * c_p
+        wq = wx * qx + wy * qy + wz * qz
+        if law >= 1:
+            # U1: 2 <w, q> (q x p) + w' x q
+            w2 = 2.0 * wq
+            ux = (qy * pz - qz * py) * w2 + (vy_ * qz - vz_ * qy)
+            uy = (qz * px - qx * pz) * w2 + (vz_ * qx - vx_ * qz)
+            uz = (qx * py - qy * px) * w2 + (vx_ * qy - vy_ * qx)
+            if law == 2:
+                r = wq / qq
+                ux = ux - (wx - qx * r) * wq
+                uy = uy - (wy - qy * r) * wq
+                uz = uz - (wz - qz * r) * wq
+            ax, ay, az = ax + ux, ay + uy, az + uz
+        # the kinetic term |S^T (p - w x q)|^2
+        dx, dy, dz = px - (wy * qz - wz * qy), py - (wz * qx - wx * qz), pz - (wx * qy - wy * qx)
+        v0 = s0x * dx + s0y * dy + s0z * dz
+        v1 = s1x * dx + s1y * dy + s1z * dz
+        v2 = s2x * dx + s2y * dy + s2z * dz
+        return ax, ay, az, v0 * v0 + v1 * v1 + v2 * v2
+
+    @njit(inline="always", **JIT)
     def agents(inp, y, nxt, acc, e, lo, hi, h, mode, f, c_q, c_p, kb):
         """One chunk of one stage: the accelerations of agents lo..hi of `inp` (sim-core's
         `sphere_terms`, term by term) and the update. mode 0: nxt = y + h k, acc = k;
         mode 1: nxt = y + h k, acc += 2 k; mode 2 (nxt is y): y += (acc + k) h."""
-        qgx, qgy, qgz = f[QG], f[QG + 1], f[QG + 2]
-        pgx, pgy, pgz = f[PG], f[PG + 1], f[PG + 2]
-        wx, wy, wz = f[W], f[W + 1], f[W + 2]
-        vx_, vy_, vz_ = f[WD], f[WD + 1], f[WD + 2]
-        mx, my, mz = f[MEAN], f[MEAN + 1], f[MEAN + 2]
-        s0x, s0y, s0z = f[FR], f[FR + 1], f[FR + 2]
-        s1x, s1y, s1z = f[FR + 3], f[FR + 4], f[FR + 5]
-        s2x, s2y, s2z = f[FR + 6], f[FR + 7], f[FR + 8]
-        qgpg = qgx * pgx + qgy * pgy + qgz * pgz
         # 2-D indexing only (no row views): the parfor then has no array aliases, numba marks
         # the gufunc's data pointers noalias and LLVM vectorises the loop without runtime checks.
         # Unsigned indices: no negative-index wraparound, so the accesses are consecutive (with
         # signed ones LLVM emits gathers).
+        k = stage_constants(f)
         for i in range(np.uint64(lo), np.uint64(hi)):
-            qx, qy, qz = inp[0, i], inp[1, i], inp[2, i]
+            ax, ay, az, e[i] = accel(inp[0, i], inp[1, i], inp[2, i], inp[3, i], inp[4, i], inp[5, i], k, c_q, c_p)
             px, py, pz = inp[3, i], inp[4, i], inp[5, i]
-            qq = qx * qx + qy * qy + qz * qz
-            cen = -(px * px + py * py + pz * pz) / qq
-            ax, ay, az = qx * cen, qy * cen, qz * cen
-            # cooperation: sigma (|q|^2 qbar - <q, qbar> q), f[MEAN] = sigma qbar
-            qm = qx * mx + qy * my + qz * mz
-            ax, ay, az = ax + (mx * qq - qx * qm), ay + (my * qq - qy * qm), az + (mz * qq - qz * qm)
-            # bonding: c_q (|q|^2 q_g - <q, q_g> q)
-            qqg = qx * qgx + qy * qgy + qz * qgz
-            ax += (qgx * qq - qx * qqg) * c_q
-            ay += (qgy * qq - qy * qqg) * c_q
-            az += (qgz * qq - qz * qqg) * c_q
-            # alignment: c_p (P_{q_g -> q}(p_g) - p)
-            gq = qgx * qx + qgy * qy + qgz * qz
-            qpg = qx * pgx + qy * pgy + qz * pgz
-            ax += ((pgx * gq + qx * qgpg) - qgx * qpg - px) * c_p
-            ay += ((pgy * gq + qy * qgpg) - qgy * qpg - py) * c_p
-            az += ((pgz * gq + qz * qgpg) - qgz * qpg - pz) * c_p
-            wq = wx * qx + wy * qy + wz * qz
-            if law >= 1:
-                # U1: 2 <w, q> (q x p) + w' x q
-                w2 = 2.0 * wq
-                ux = (qy * pz - qz * py) * w2 + (vy_ * qz - vz_ * qy)
-                uy = (qz * px - qx * pz) * w2 + (vz_ * qx - vx_ * qz)
-                uz = (qx * py - qy * px) * w2 + (vx_ * qy - vy_ * qx)
-                if law == 2:
-                    r = wq / qq
-                    ux = ux - (wx - qx * r) * wq
-                    uy = uy - (wy - qy * r) * wq
-                    uz = uz - (wz - qz * r) * wq
-                ax, ay, az = ax + ux, ay + uy, az + uz
-            # the kinetic term |S^T (p - w x q)|^2
-            dx, dy, dz = px - (wy * qz - wz * qy), py - (wz * qx - wx * qz), pz - (wx * qy - wy * qx)
-            v0 = s0x * dx + s0y * dy + s0z * dz
-            v1 = s1x * dx + s1y * dy + s1z * dz
-            v2 = s2x * dx + s2y * dy + s2z * dz
-            e[i] = v0 * v0 + v1 * v1 + v2 * v2
             # the RK4 update (dq = p of the input, dp = a)
             if split_update:
                 kb[0, i], kb[1, i], kb[2, i] = ax, ay, az
@@ -437,14 +449,170 @@ def make_integrator(law, serial_mean=False, split_update=False, split_mean=False
             # sim-core: dissipated += (k1 + 2.0 k2 + 2.0 k3 + k4) h6 (the same bits)
 
     integrate.passes = {"first": pass_first, "middle": pass_middle, "final": pass_final, "sums": first_sums}
-    return integrate
+    if not velocities:
+        return integrate
+
+    @njit(inline="always", **JIT)
+    def agents_v(y, p2, p3, p4, accp, e, lo, hi, h0, h1, stage, f, c_q, c_p):
+        """`velocities`: one chunk of stage `stage` (0-3). Its positions are y_q + h0 p_(s-1)
+        (y_q in stage 0), its velocities y_p, p2, p3 or p4; it writes the next stage's velocities
+        y_p + h1 a and the accumulator, or in stage 3 (h1 = h/6) updates y in place."""
+        k = stage_constants(f)
+        for i in range(np.uint64(lo), np.uint64(hi)):
+            if stage == 0:
+                qx, qy, qz, px, py, pz = y[0, i], y[1, i], y[2, i], y[3, i], y[4, i], y[5, i]
+            elif stage == 1:
+                qx, qy, qz = y[0, i] + y[3, i] * h0, y[1, i] + y[4, i] * h0, y[2, i] + y[5, i] * h0
+                px, py, pz = p2[0, i], p2[1, i], p2[2, i]
+            elif stage == 2:
+                qx, qy, qz = y[0, i] + p2[0, i] * h0, y[1, i] + p2[1, i] * h0, y[2, i] + p2[2, i] * h0
+                px, py, pz = p3[0, i], p3[1, i], p3[2, i]
+            else:
+                qx, qy, qz = y[0, i] + p3[0, i] * h0, y[1, i] + p3[1, i] * h0, y[2, i] + p3[2, i] * h0
+                px, py, pz = p4[0, i], p4[1, i], p4[2, i]
+            ax, ay, az, e[i] = accel(qx, qy, qz, px, py, pz, k, c_q, c_p)
+            if stage == 3:
+                # the positions first, while y_p is still the step's
+                for r in range(3):
+                    y[r, i] += (((y[3 + r, i] + p2[r, i] * 2.0) + p3[r, i] * 2.0) + p4[r, i]) * h1
+                y[3, i] += (accp[0, i] + ax) * h1
+                y[4, i] += (accp[1, i] + ay) * h1
+                y[5, i] += (accp[2, i] + az) * h1
+            elif stage == 0:
+                p2[0, i], p2[1, i], p2[2, i] = y[3, i] + ax * h1, y[4, i] + ay * h1, y[5, i] + az * h1
+                accp[0, i], accp[1, i], accp[2, i] = ax, ay, az
+            else:
+                nx, ny, nz = y[3, i] + ax * h1, y[4, i] + ay * h1, y[5, i] + az * h1
+                if stage == 1:
+                    p3[0, i], p3[1, i], p3[2, i] = nx, ny, nz
+                else:
+                    p4[0, i], p4[1, i], p4[2, i] = nx, ny, nz
+                accp[0, i] += ax * 2.0
+                accp[1, i] += ay * 2.0
+                accp[2, i] += az * 2.0
+
+    @njit(inline="always", **JIT)
+    def next_position(y, p2, p3, r, j, h1, stage):
+        """Component r of agent j's position in the next stage (stage 3: of the new state)."""
+        if stage == 0:
+            return y[r, j] + y[3 + r, j] * h1
+        elif stage == 1:
+            return y[r, j] + p2[r, j] * h1
+        elif stage == 2:
+            return y[r, j] + p3[r, j] * h1
+        return y[r, j]
+
+    @njit(inline="always", **JIT)
+    def vsums(y, p2, p3, e, lo, hi, h1, stage, part, c):
+        """As lane_sums, of the next stage's positions recomputed (sim-core sums them from the
+        chunk's data in cache in the same way)."""
+        l0 = np.zeros(LANES)
+        l1 = np.zeros(LANES)
+        l2 = np.zeros(LANES)
+        l3 = np.zeros(LANES)
+        ulo, uhi, w = np.uint64(lo), np.uint64(hi), np.uint64(LANES)
+        full = ulo + (uhi - ulo) // w * w
+        for j in range(ulo, full, w):
+            for k in range(w):
+                l3[k] += e[j + k]
+        for j in range(full, uhi):
+            l3[j - full] += e[j]
+        if serial_mean:
+            x, yy, z = 0.0, 0.0, 0.0
+            for j in range(ulo, uhi):
+                x += next_position(y, p2, p3, 0, j, h1, stage)
+                yy += next_position(y, p2, p3, 1, j, h1, stage)
+                z += next_position(y, p2, p3, 2, j, h1, stage)
+            part[c, 0], part[c, 1], part[c, 2] = x, yy, z
+        else:
+            for j in range(ulo, full, w):
+                for k in range(w):
+                    l0[k] += next_position(y, p2, p3, 0, j + k, h1, stage)
+                    l1[k] += next_position(y, p2, p3, 1, j + k, h1, stage)
+                    l2[k] += next_position(y, p2, p3, 2, j + k, h1, stage)
+            for j in range(full, uhi):
+                l0[j - full] += next_position(y, p2, p3, 0, j, h1, stage)
+                l1[j - full] += next_position(y, p2, p3, 1, j, h1, stage)
+                l2[j - full] += next_position(y, p2, p3, 2, j, h1, stage)
+            part[c, 0] = ((l0[0] + l0[1]) + (l0[2] + l0[3])) + ((l0[4] + l0[5]) + (l0[6] + l0[7]))
+            part[c, 1] = ((l1[0] + l1[1]) + (l1[2] + l1[3])) + ((l1[4] + l1[5]) + (l1[6] + l1[7]))
+            part[c, 2] = ((l2[0] + l2[1]) + (l2[2] + l2[3])) + ((l2[4] + l2[5]) + (l2[6] + l2[7]))
+        part[c, 3] = ((l3[0] + l3[1]) + (l3[2] + l3[3])) + ((l3[4] + l3[5]) + (l3[6] + l3[7]))
+
+    def make_vpass(stage):
+        @njit(parallel=True, **JIT)
+        def vpass(y, p2, p3, p4, accp, e, h0, h1, f, c_q, c_p, part):
+            n = y.shape[1]
+            chunks = (n + CHUNK - 1) // CHUNK
+            for c in prange(chunks):
+                lo = c * CHUNK
+                hi = min(lo + CHUNK, n)
+                agents_v(y, p2, p3, p4, accp, e, lo, hi, h0, h1, stage, f, c_q, c_p)
+                vsums(y, p2, p3, e, lo, hi, h1, stage, part, c)
+
+        return vpass
+
+    vpass0, vpass1, vpass2, vpass3 = make_vpass(0), make_vpass(1), make_vpass(2), make_vpass(3)
+
+    @njit(**JIT)
+    def integrate_v(y, small, step0, steps, dt, c_q, c_p, sigma, a):
+        """As `integrate`, through the stage velocities only."""
+        n = y.shape[1]
+        chunks = (n + CHUNK - 1) // CHUNK
+        inv_n = 1.0 / n
+        p2, p3, p4, accp = np.empty((3, n)), np.empty((3, n)), np.empty((3, n)), np.empty((3, n))
+        e = np.empty(n)
+        part = np.zeros((chunks, 4))
+        f = np.zeros(F_LEN)
+        ag = np.zeros(3)
+        ss = np.zeros(16)
+        k = np.zeros((4, 16))
+        half = 0.5 * dt
+        h6 = dt / 6.0
+        first_sums(y, part)
+        sums = np.zeros(3)
+        for s in range(3):
+            sums[s] = combine(part, s)
+        for step in range(step0, step0 + steps):
+            t = step * dt
+            for stage in range(4):
+                if stage == 0:
+                    ts, h0, hs = t, 0.0, half
+                    ss[:] = small
+                elif stage == 3:
+                    ts, h0, hs = t + dt, dt, h6
+                else:
+                    ts, h0, hs = t + half, half, (half if stage == 1 else dt)
+                agx, agy, agz = stage_frame(ts, a, ss, f)
+                ag[0], ag[1], ag[2] = agx, agy, agz
+                for d in range(3):
+                    f[MEAN + d] = sums[d] / n * sigma
+                if stage == 0:
+                    vpass0(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+                elif stage == 1:
+                    vpass1(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+                elif stage == 2:
+                    vpass2(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+                else:
+                    vpass3(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+                for d in range(3):
+                    sums[d] = combine(part, d)
+                small_derivative(ss, f, ag, combine(part, 3), c_p, inv_n, k[stage])
+                if stage < 3:
+                    for j in range(16):
+                        ss[j] = small[j] + k[stage, j] * hs
+                    ss[15] = small[15] + hs * k[stage, 15]
+            for j in range(16):
+                small[j] += (k[0, j] + k[1, j] * 2.0 + k[2, j] * 2.0 + k[3, j]) * h6
+
+    return integrate_v
 
 
 _cache = {}
 
 
-def integrator(law, serial_mean=False, split_update=False, split_mean=False):
-    key = (law, serial_mean, split_update, split_mean)
+def integrator(law, serial_mean=False, split_update=False, split_mean=False, velocities=False):
+    key = (law, serial_mean, split_update, split_mean, velocities)
     if key not in _cache:
         _cache[key] = make_integrator(LAWS[law], *key[1:])
     return _cache[key]
@@ -458,9 +626,10 @@ def initial_small(target):
 
 
 def variant(args):
-    """(serial_mean, split_update, split_mean) from the options."""
+    """(serial_mean, split_update, split_mean, velocities) from the options."""
     split = getattr(args, "split", "none") or "none"
-    return (bool(getattr(args, "serial_mean", False)), split in ("update", "both"), split in ("mean", "both"))
+    return (bool(getattr(args, "serial_mean", False)), split in ("update", "both"), split in ("mean", "both"),
+            bool(getattr(args, "velocities", False)))
 
 
 def warm_up(law, args):
@@ -493,6 +662,8 @@ def main():
                     help="numba's threading layer (read at import, see use_layer)")
     ap.add_argument("--split", choices=["none", "update", "mean", "both"], default="none",
                     help="ablation: organise the passes as sim-core does (see make_integrator)")
+    ap.add_argument("--velocities", action="store_true",
+                    help="ablation: store only the stage velocities, as sim-core's fused passes (see make_integrator)")
     ap.add_argument("--repeat", type=int, default=1, help="integrations from the same data; the median is printed")
     ap.add_argument("--out")
     args = ap.parse_args()
