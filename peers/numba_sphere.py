@@ -127,7 +127,10 @@ def make_integrator(law, serial_mean=False, split_update=False, split_mean=False
     `velocities`: sim-core's own change of session 6 (`fused.rs`), given to the peer: the stage
     passes store only the stage velocities p2, p3, p4 and the velocities' accumulator, and
     recompute the stage positions `y_q + c_s h p_(s-1)` and the positions' `k1 + 2 k2 + 2 k3`
-    `((y_p + 2 p2) + 2 p3)` from them (the same expressions, so the same bits)."""
+    `((y_p + 2 p2) + 2 p3)` from them (the same expressions, so the same bits). It is not
+    combined with the splits."""
+    if velocities and (split_update or split_mean):
+        raise ValueError("velocities is its own organisation of the passes: not with split_update or split_mean")
 
     @njit(inline="always", **JIT)
     def stage_frame(t, a, small, f):
