@@ -150,7 +150,7 @@ fn the_positions_summed_in_a_steps_last_pass_are_the_next_steps_sum() {
         (vec!["random.n=2500"], 2),
         (vec!["random.n=2100", "law=paper", "projection=true"], 1),
         (vec!["random.n=3000", "model=flat", "law=target"], 3),
-        (vec!["random.n=700", "psi=1.0", "k0=10.0"], 2),
+        (vec!["random.n=705", "psi=1.0", "k0=10.0"], 2), // chunks of 11, the last of 1
     ] {
         let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();

@@ -45,7 +45,7 @@ pub(crate) struct Rk4 {
     /// step's first mean, without a pass of its own.
     positions: Option<Vec3>,
     /// The state is the one the last step wrote, so that `hashes` and `positions` describe it
-    /// (until [`Rk4::forget`]).
+    /// (until [`Rk4::forget`] or [`Rk4::set_hashing`]).
     fresh: bool,
 }
 
