@@ -391,66 +391,85 @@ def make_integrator(law, serial_mean=False, split_update=False, split_mean=False
             total += part[c, s]
         return total
 
-    @njit(**JIT)
-    def integrate(y, small, step0, steps, dt, c_q, c_p, sigma, a):
-        """Advances the agents y (6, N) and small = (tq, tp, S columns, dissipated) (16,) by
-        `steps` RK4 steps of dt from step `step0`, in place."""
-        n = y.shape[1]
-        chunks = (n + CHUNK - 1) // CHUNK
-        inv_n = 1.0 / n
-        sa, sb, acc = np.empty_like(y), np.empty_like(y), np.empty_like(y)
-        e = np.empty(n)
-        kb = np.empty((3, n) if split_update else (3, 1))
-        part = np.zeros((chunks, 4))
-        f = np.zeros(F_LEN)
-        ag = np.zeros(3)
-        ss = np.zeros(16)  # the stage's small state
-        k = np.zeros((4, 16))  # the small derivatives of the four stages
-        half = 0.5 * dt
-        h6 = dt / 6.0
-        first_sums(y, part)
-        sums = np.zeros(3)
-        for s in range(3):
-            sums[s] = combine(part, s)
-        for step in range(step0, step0 + steps):
-            t = step * dt
-            # stage s: input state (agents `inp`, small `ss`), time, next stage's h
-            for stage in range(4):
-                if stage == 0:
-                    ts, hs = t, half
-                    ss[:] = small
-                elif stage == 3:
-                    ts, hs = t + dt, h6
-                else:
-                    ts, hs = t + half, (half if stage == 1 else dt)
-                agx, agy, agz = stage_frame(ts, a, ss, f)
-                ag[0], ag[1], ag[2] = agx, agy, agz
-                if split_mean:
-                    mean_pass(y if stage == 0 else (sb if stage == 2 else sa), part)
+    def make_step_loop(buffers, run_stage):
+        """The step loop around one organisation of the passes: `buffers(y)` its four working
+        arrays, `run_stage(stage, y, bufs, e, h0, h, f, sums, sigma, c_q, c_p, part)` one stage's
+        mean into f and its pass over the agents (input positions y_q + h0 p, next stage's h),
+        leaving the per-chunk sums in part."""
+
+        @njit(**JIT)
+        def integrate(y, small, step0, steps, dt, c_q, c_p, sigma, a):
+            """Advances the agents y (6, N) and small = (tq, tp, S columns, dissipated) (16,) by
+            `steps` RK4 steps of dt from step `step0`, in place."""
+            n = y.shape[1]
+            chunks = (n + CHUNK - 1) // CHUNK
+            inv_n = 1.0 / n
+            bufs = buffers(y)
+            e = np.empty(n)
+            part = np.zeros((chunks, 4))
+            f = np.zeros(F_LEN)
+            ag = np.zeros(3)
+            ss = np.zeros(16)  # the stage's small state
+            k = np.zeros((4, 16))  # the small derivatives of the four stages
+            half = 0.5 * dt
+            h6 = dt / 6.0
+            first_sums(y, part)
+            sums = np.zeros(3)
+            for s in range(3):
+                sums[s] = combine(part, s)
+            for step in range(step0, step0 + steps):
+                t = step * dt
+                # stage s: input state (small `ss`), time, h of its positions, next stage's h
+                for stage in range(4):
+                    if stage == 0:
+                        ts, h0, hs = t, 0.0, half
+                        ss[:] = small
+                    elif stage == 3:
+                        ts, h0, hs = t + dt, dt, h6
+                    else:
+                        ts, h0, hs = t + half, half, (half if stage == 1 else dt)
+                    agx, agy, agz = stage_frame(ts, a, ss, f)
+                    ag[0], ag[1], ag[2] = agx, agy, agz
+                    run_stage(stage, y, bufs, e, h0, hs, f, sums, sigma, c_q, c_p, part)
                     for d in range(3):
                         sums[d] = combine(part, d)
-                for d in range(3):
-                    f[MEAN + d] = sums[d] / n * sigma
-                if stage == 0:
-                    pass_first(y, y, sa, acc, e, hs, f, c_q, c_p, part, kb)
-                elif stage == 1:
-                    pass_middle(sa, y, sb, acc, e, hs, f, c_q, c_p, part, kb)
-                elif stage == 2:
-                    pass_middle(sb, y, sa, acc, e, hs, f, c_q, c_p, part, kb)
-                else:
-                    pass_final(sa, y, sb, acc, e, hs, f, c_q, c_p, part, kb)
-                for d in range(3):
-                    sums[d] = combine(part, d)
-                small_derivative(ss, f, ag, combine(part, 3), c_p, inv_n, k[stage])
-                if stage < 3:
-                    # the next stage's small state: y + h k (dissipated: y + h * k)
-                    for j in range(16):
-                        ss[j] = small[j] + k[stage, j] * hs
-                    ss[15] = small[15] + hs * k[stage, 15]
-            for j in range(16):
-                small[j] += (k[0, j] + k[1, j] * 2.0 + k[2, j] * 2.0 + k[3, j]) * h6
-            # sim-core: dissipated += (k1 + 2.0 k2 + 2.0 k3 + k4) h6 (the same bits)
+                    small_derivative(ss, f, ag, combine(part, 3), c_p, inv_n, k[stage])
+                    if stage < 3:
+                        # the next stage's small state: y + h k (dissipated: y + h * k)
+                        for j in range(16):
+                            ss[j] = small[j] + k[stage, j] * hs
+                        ss[15] = small[15] + hs * k[stage, 15]
+                for j in range(16):
+                    small[j] += (k[0, j] + k[1, j] * 2.0 + k[2, j] * 2.0 + k[3, j]) * h6
+                # sim-core: dissipated += (k1 + 2.0 k2 + 2.0 k3 + k4) h6 (the same bits)
 
+        return integrate
+
+    @njit(inline="always", **JIT)
+    def stage_buffers(y):
+        """The stage states a and b, the accumulator, the split update's accelerations."""
+        return np.empty_like(y), np.empty_like(y), np.empty_like(y), np.empty((3, y.shape[1]) if split_update else (3, 1))
+
+    @njit(inline="always", **JIT)
+    def stage(stage, y, bufs, e, h0, hs, f, sums, sigma, c_q, c_p, part):
+        """The whole stage states: stage 1 reads y, 2 and 4 sa, 3 sb (h0 is in them)."""
+        sa, sb, acc, kb = bufs
+        if split_mean:
+            mean_pass(y if stage == 0 else (sb if stage == 2 else sa), part)
+            for d in range(3):
+                sums[d] = combine(part, d)
+        for d in range(3):
+            f[MEAN + d] = sums[d] / y.shape[1] * sigma
+        if stage == 0:
+            pass_first(y, y, sa, acc, e, hs, f, c_q, c_p, part, kb)
+        elif stage == 1:
+            pass_middle(sa, y, sb, acc, e, hs, f, c_q, c_p, part, kb)
+        elif stage == 2:
+            pass_middle(sb, y, sa, acc, e, hs, f, c_q, c_p, part, kb)
+        else:
+            pass_final(sa, y, sb, acc, e, hs, f, c_q, c_p, part, kb)
+
+    integrate = make_step_loop(stage_buffers, stage)
     integrate.passes = {"first": pass_first, "middle": pass_middle, "final": pass_final, "sums": first_sums}
     if not velocities:
         return integrate
@@ -557,58 +576,27 @@ def make_integrator(law, serial_mean=False, split_update=False, split_mean=False
 
     vpass0, vpass1, vpass2, vpass3 = make_vpass(0), make_vpass(1), make_vpass(2), make_vpass(3)
 
-    @njit(**JIT)
-    def integrate_v(y, small, step0, steps, dt, c_q, c_p, sigma, a):
-        """As `integrate`, through the stage velocities only."""
+    @njit(inline="always", **JIT)
+    def velocity_buffers(y):
+        """p2, p3, p4 and the velocities' accumulator."""
         n = y.shape[1]
-        chunks = (n + CHUNK - 1) // CHUNK
-        inv_n = 1.0 / n
-        p2, p3, p4, accp = np.empty((3, n)), np.empty((3, n)), np.empty((3, n)), np.empty((3, n))
-        e = np.empty(n)
-        part = np.zeros((chunks, 4))
-        f = np.zeros(F_LEN)
-        ag = np.zeros(3)
-        ss = np.zeros(16)
-        k = np.zeros((4, 16))
-        half = 0.5 * dt
-        h6 = dt / 6.0
-        first_sums(y, part)
-        sums = np.zeros(3)
-        for s in range(3):
-            sums[s] = combine(part, s)
-        for step in range(step0, step0 + steps):
-            t = step * dt
-            for stage in range(4):
-                if stage == 0:
-                    ts, h0, hs = t, 0.0, half
-                    ss[:] = small
-                elif stage == 3:
-                    ts, h0, hs = t + dt, dt, h6
-                else:
-                    ts, h0, hs = t + half, half, (half if stage == 1 else dt)
-                agx, agy, agz = stage_frame(ts, a, ss, f)
-                ag[0], ag[1], ag[2] = agx, agy, agz
-                for d in range(3):
-                    f[MEAN + d] = sums[d] / n * sigma
-                if stage == 0:
-                    vpass0(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
-                elif stage == 1:
-                    vpass1(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
-                elif stage == 2:
-                    vpass2(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
-                else:
-                    vpass3(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
-                for d in range(3):
-                    sums[d] = combine(part, d)
-                small_derivative(ss, f, ag, combine(part, 3), c_p, inv_n, k[stage])
-                if stage < 3:
-                    for j in range(16):
-                        ss[j] = small[j] + k[stage, j] * hs
-                    ss[15] = small[15] + hs * k[stage, 15]
-            for j in range(16):
-                small[j] += (k[0, j] + k[1, j] * 2.0 + k[2, j] * 2.0 + k[3, j]) * h6
+        return np.empty((3, n)), np.empty((3, n)), np.empty((3, n)), np.empty((3, n))
 
-    return integrate_v
+    @njit(inline="always", **JIT)
+    def velocity_stage(stage, y, bufs, e, h0, hs, f, sums, sigma, c_q, c_p, part):
+        p2, p3, p4, accp = bufs
+        for d in range(3):
+            f[MEAN + d] = sums[d] / y.shape[1] * sigma
+        if stage == 0:
+            vpass0(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+        elif stage == 1:
+            vpass1(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+        elif stage == 2:
+            vpass2(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+        else:
+            vpass3(y, p2, p3, p4, accp, e, h0, hs, f, c_q, c_p, part)
+
+    return make_step_loop(velocity_buffers, velocity_stage)
 
 
 _cache = {}
