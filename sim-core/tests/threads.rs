@@ -3,6 +3,12 @@
 
 use sim_core::{scenario, InitialMode, Scenario, Schedule, State, StateParts, VectorUnit};
 
+/// The `large-random` scenario with `overrides` (`key=value`).
+fn large_random(overrides: &[&str]) -> Scenario {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap()
+}
+
 fn run(overrides: &[&str], threads: usize, steps: u64) -> (u64, sim_core::State) {
     run_on(overrides, threads, None, steps)
 }
@@ -18,8 +24,7 @@ fn run_with(
     schedule: Schedule,
     steps: u64,
 ) -> (u64, sim_core::State) {
-    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+    let mut sc = large_random(overrides);
     sc.step.threads = threads;
     sc.step.vector_unit = unit;
     sc.step.schedule = schedule;
@@ -91,10 +96,7 @@ fn the_streaming_schedule_gives_the_bits_of_the_stage_passes() {
         }
     }
     // Large N streams by default, small N does not.
-    let world = |n: usize| {
-        let o = [format!("random.n={n}")];
-        Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap().world().unwrap()
-    };
+    let world = |n: usize| large_random(&[&format!("random.n={n}")]).world().unwrap();
     assert_eq!(world(sim_core::STREAMING_FROM).schedule(), Schedule::Streaming);
     assert_eq!(world(1000).schedule(), Schedule::Stages);
 }
@@ -102,8 +104,7 @@ fn the_streaming_schedule_gives_the_bits_of_the_stage_passes() {
 #[test]
 fn the_streaming_schedule_is_refused_where_agents_couple_otherwise() {
     for overrides in [vec!["kernel=cucker-smale"], vec!["psi=1.0"], vec!["model=flat", "law=target"]] {
-        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-        let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+        let mut sc = large_random(&overrides);
         sc.step.schedule = Schedule::Streaming;
         let err = sc.world().unwrap_err().to_string();
         assert!(err.contains("streaming schedule needs"), "{overrides:?}: {err}");
@@ -120,8 +121,7 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
         (vec!["random.n=300", "kernel=cucker-smale"], Schedule::Stages, 2),
         (vec!["random.n=3000", "model=flat", "law=target"], Schedule::Stages, 3),
     ] {
-        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-        let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+        let mut sc = large_random(&overrides);
         sc.step.threads = threads;
         sc.step.schedule = schedule;
         let mut world = sc.world().unwrap();
@@ -152,8 +152,7 @@ fn the_positions_summed_in_a_steps_last_pass_are_the_next_steps_sum() {
         (vec!["random.n=3000", "model=flat", "law=target"], 3),
         (vec!["random.n=705", "psi=1.0", "k0=10.0"], 2), // chunks of 11, the last of 1
     ] {
-        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-        let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &o, None).unwrap();
+        let mut sc = large_random(&overrides);
         sc.step.threads = threads;
         let mut carried = sc.world().unwrap();
         let mut afresh = sc.world().unwrap();
