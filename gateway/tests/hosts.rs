@@ -290,7 +290,9 @@ fn a_killed_clients_gateway_is_reported_there_and_the_server_evicts_by_policy() 
         "drive",
         "sim-drive",
         true,
-        &["--lockstep", "--deadline-ms", "1000", "--policy", "evict", "--timeout", "3"],
+        // 3 s, not less: the first lockstep round trips cross a Zenoh link that has just been
+        // set up, and on a loaded CI host one took over a second (evicted at step 1).
+        &["--lockstep", "--deadline-ms", "3000", "--policy", "evict", "--timeout", "3"],
     );
     let monitor = h.client("monitor", "sim-monitor", true, &["--timeout", "3", "--print-every", "0.05"]);
     h.wait_status(false, "driven steps", |s| step_of(s) > 100 && field_of(s, "participants") == 1);
