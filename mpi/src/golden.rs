@@ -2,8 +2,8 @@
 //! the check that a split run keeps the contract of one process (ARCHITECTURE.md, Invariants).
 
 use anyhow::{bail, Context, Result};
-use sim_core::golden::{GoldenError, Manifest, RunOn};
-use sim_core::{Peers, WorldError};
+use sim_core::golden::{Manifest, RunOn};
+use sim_core::Peers;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -28,13 +28,11 @@ pub struct Checked {
     pub matched: usize,
     /// Entries with a hash that differs.
     pub differ: usize,
-    /// Entries whose model does not split (a pairwise kernel, flocking).
-    pub skipped: usize,
 }
 
 /// Runs every entry of the manifest split across `peers` (every rank calls it with the same
-/// flags) and prints, on rank 0, a line per entry: `ok`, the first step whose hash differs, or
-/// why it was skipped. Every rank gets the same [`Checked`].
+/// flags) and prints, on rank 0, a line per entry: `ok` or the first step whose hash differs.
+/// Every rank gets the same [`Checked`].
 pub fn run(args: &GoldenArgs, peers: Arc<dyn Peers>) -> Result<Checked> {
     if args.threads == 0 {
         bail!("--threads must be at least 1");
@@ -57,36 +55,30 @@ pub fn run(args: &GoldenArgs, peers: Arc<dyn Peers>) -> Result<Checked> {
     }
     let first = peers.part() == 0;
     let on = RunOn { threads: args.threads, unit: None, hash_in_step: false };
-    let mut checked = Checked { matched: 0, differ: 0, skipped: 0 };
+    let mut checked = Checked { matched: 0, differ: 0 };
     // Printed after the last collective call, so a reader that closes the output strands no rank.
     let mut lines = Vec::with_capacity(manifest.entries.len() + 1);
     for entry in &manifest.entries {
         if entry.hashes.len() != entry.steps.len() {
             bail!("golden manifest entry `{}` has no hashes: bless it first", entry.name);
         }
-        let line = match entry.run_part(on, peers.clone()) {
-            Err(GoldenError::World { source: WorldError::NotSplittable, .. }) => {
-                checked.skipped += 1;
-                "skipped: its model does not split (a pairwise kernel or flocking)".to_string()
+        let hashes = entry.run_part(on, peers.clone())?;
+        let line = match entry.steps.iter().zip(hashes.iter().zip(&entry.hashes)).find(|(_, (g, w))| g != w) {
+            None => {
+                checked.matched += 1;
+                format!("ok ({} hashes, to step {})", hashes.len(), entry.steps.last().copied().unwrap_or(0))
             }
-            Err(e) => return Err(e.into()),
-            Ok(hashes) => match entry.steps.iter().zip(hashes.iter().zip(&entry.hashes)).find(|(_, (g, w))| g != w) {
-                None => {
-                    checked.matched += 1;
-                    format!("ok ({} hashes, to step {})", hashes.len(), entry.steps.last().copied().unwrap_or(0))
-                }
-                Some((step, (got, want))) => {
-                    checked.differ += 1;
-                    format!("DIFFERS at step {step}: {got:#018x}, the manifest says {want:#018x}")
-                }
-            },
+            Some((step, (got, want))) => {
+                checked.differ += 1;
+                format!("DIFFERS at step {step}: {got:#018x}, the manifest says {want:#018x}")
+            }
         };
         lines.push(format!("{:28} {line}", entry.name));
     }
     if first {
-        let Checked { matched, differ, skipped } = checked;
+        let Checked { matched, differ } = checked;
         lines.push(format!(
-            "golden          {matched} entries match on {} ranks × {} thread(s), {differ} differ, {skipped} skipped",
+            "golden          {matched} entries match on {} ranks × {} thread(s), {differ} differ",
             peers.parts(),
             args.threads
         ));

@@ -1,7 +1,8 @@
 //! `mpirun -np R sim-mpi run` against `sim-server run` on one process: the same metrics and states
 //! files byte for byte (every f64 written round-trip exact) and the same summary, for R = 1, 2, 3,
-//! 4 and 8 (R above the chunk count included) and threads per rank; a model that does not split,
-//! a bad flag and a killed rank end the job with a message, never a hang.
+//! 4 and 8 (R above the chunk count included) and threads per rank, for the mean field and for
+//! the models whose agents sum over all the others; a bad flag and a killed rank end the job
+//! with a message, never a hang.
 //!
 //! Needs Open MPI's `mpirun` (README's test command installs it) and the main workspace's debug
 //! `sim-server` (built first by that command); both workspaces build into `../target`.
@@ -95,16 +96,28 @@ fn large_n_and_the_flat_model_and_more_ranks_than_chunks_have_the_same_bits() {
     same_as_one_process(&dir, "paper-complete", &flags, &[2, 8]);
 }
 
+/// Models whose agents each sum over all the others: every rank holds the whole state,
+/// integrates its chunks (the model's, 16 agents at N = 10³) and receives the others' after each
+/// stage.
 #[test]
-fn a_model_that_does_not_split_is_refused_by_name_on_every_rank() {
-    let out = run_with_watchdog(
-        mpirun(2).args(["run", "--quiet", "--scenario", "paper-flocking-complete"]),
-        Duration::from_secs(120),
-    );
-    assert!(!out.status.success());
-    let t = text(&out);
-    assert!(t.contains("rank 0 of 2") || t.contains("rank 1 of 2"), "{t}");
-    assert!(t.contains("does not split across processes yet"), "{t}");
+fn the_pairwise_kernel_and_flocking_have_the_bits_of_one_process_on_any_rank_count() {
+    let dir = TestDir::new("mpi-pairwise");
+    fn random(set: &[&'static str]) -> Vec<&'static str> {
+        let mut flags =
+            vec!["--scenario", "large-random", "--set", "random.n=1000", "--until", "0.05", "--every", "0.01"];
+        for s in set {
+            flags.extend(["--set", s]);
+        }
+        flags
+    }
+    let pairwise = random(&["kernel=cucker-smale", "beta=0.5"]);
+    same_as_one_process(&dir, "pairwise-1e3", &pairwise, &[1, 2, 3, 4, 8]);
+    let pairwise = random(&["kernel=cucker-smale", "beta=0.3", "law=exact"]);
+    same_as_one_process(&dir, "pairwise-beta-0.3", &[&pairwise[..], &["--threads", "2"]].concat(), &[3]);
+    same_as_one_process(&dir, "flocking-1e3", &random(&["psi=1"]), &[2, 8]);
+    // The paper's flocking data set: N = 6 in 2 chunks, so 3 ranks leave one with no agent.
+    let flags = ["--scenario", "paper-flocking-complete", "--until", "2", "--every", "0.1"];
+    same_as_one_process(&dir, "paper-flocking", &flags, &[3]);
 }
 
 /// The table without its `seconds` column (the last), the one that differs between two sweeps.

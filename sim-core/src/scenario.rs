@@ -3,7 +3,7 @@
 
 use crate::geometry::Vec3;
 use crate::init::{SplitMix64, DRAWS_PER_BODY};
-use crate::model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
+use crate::model::{chunk_for, ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
 use crate::split::Part;
 use crate::state::{Body, InitialMode, State, StateError};
 use crate::world::{StepConfig, World, WorldError};
@@ -236,10 +236,16 @@ pub enum ScenarioError {
     /// memory can hold.
     #[error(
         "part {index} of {parts} holds {n} of the {total} agents and needs about {} of memory{}, and {} is \
-         available to it: use more parts (ranks), fewer of them on each host, or fewer agents",
+         available to it: {}",
         gib(*needed),
         if *whole_data { " (its initial data are read whole before they are cut: use [random] data to draw a part's alone)" } else { "" },
-        gib(*available)
+        gib(*available),
+        if n == total && *parts > 1 {
+            "every part of a model whose agents each sum over all the others (a pairwise kernel, psi ≠ 0) holds the \
+             whole state; use fewer parts (ranks) on each host, or fewer agents"
+        } else {
+            "use more parts (ranks), fewer of them on each host, or fewer agents"
+        }
     )]
     PartTooLarge {
         /// The part's index.
@@ -451,13 +457,12 @@ impl Scenario {
     }
 
     /// [`Scenario::parse_within`] for part `index` of a run split into `parts` (`sim-mpi`, one
-    /// part per rank): `initial` holds the target and the agents of [`Part::of`] only (random
-    /// data are drawn for those agents alone, by jumping the generator over the others' draws;
-    /// `[data]` and `init` are checked whole, then cut), `memory` bounds that part's estimate
-    /// ([`ScenarioError::PartTooLarge`]: of its own agents for random data, of the whole run's
-    /// for data that are whole in memory first), and
-    /// [`Scenario::world_part`] builds its world, where the run settings are checked. A model
-    /// whose agents do not split is refused ([`WorldError::NotSplittable`]).
+    /// part per rank): `initial` holds the target and the agents [`Part::of_model`] holds, for
+    /// the mean field its own only (random data are drawn for those agents alone, by jumping
+    /// the generator over the others' draws; `[data]` and `init` are checked whole, then cut),
+    /// `memory` bounds that part's estimate ([`ScenarioError::PartTooLarge`]: of the agents it
+    /// holds for random data, of the whole run's for data that are whole in memory first), and
+    /// [`Scenario::world_part`] builds its world, where the run settings are checked.
     ///
     /// # Panics
     ///
@@ -517,18 +522,20 @@ impl Scenario {
             }
             Holding::Part { parts, index } => {
                 // A count of agents that needs more than an address space is refused above.
-                let part = Part::of(usize::try_from(n).unwrap_or(usize::MAX), parts, index);
-                let held = part.agents.len() as u64;
+                let n = usize::try_from(n).unwrap_or(usize::MAX);
+                let part =
+                    Part::in_chunks(n, chunk_for(n, cooperation(file.kernel, file.beta), file.psi), parts, index);
+                let held = part.held.len() as u64;
                 // Data from a file are whole on every part until they are cut (only random data
                 // are drawn for the part alone): such a part needs the whole run's estimate.
                 let whole_data = init.is_some() || file.data.is_some();
-                let needed = memory_estimate(if whole_data { n } else { held });
+                let needed = memory_estimate(if whole_data { n as u64 } else { held });
                 if needed > memory {
                     return Err(ScenarioError::PartTooLarge {
                         index,
                         parts,
                         n: held,
-                        total: n,
+                        total: n as u64,
                         needed,
                         available: memory,
                         whole_data,
@@ -557,7 +564,8 @@ impl Scenario {
         // Random data of a part are drawn for its agents only; other data are whole in memory
         // already, so they are checked whole (errors name the agent by its index in the run)
         // and then cut to the part.
-        let drawn_for = part.as_ref().filter(|_| init.is_none() && file.data.is_none()).map(|p| p.agents.clone());
+        let drawn_for =
+            part.as_ref().filter(|p| init.is_none() && file.data.is_none() && !p.whole_state).map(|p| p.held.clone());
         let (mode, start_step, target, agents) = match init {
             Some(ext) => {
                 // Taken verbatim by default, so they must be on the sphere already.
@@ -592,14 +600,13 @@ impl Scenario {
                 // What World::part checks of the part, checked of the whole, so that an error
                 // names the agent by its index in the run, as the whole run's check does.
                 whole.validate(file.model == GeometryKey::Sphere).map_err(|e| ScenarioError::World(e.into()))?;
-                (whole.with_agents(part.agents.clone()), whole.n())
+                let n = whole.n();
+                (if part.whole_state { whole } else { whole.with_agents(part.held.clone()) }, n)
             }
         };
 
         let model = Model::new(model_spec(&file, n)?)?;
-        if part.is_some() && !model.splits() {
-            return Err(WorldError::NotSplittable.into());
-        }
+        debug_assert!(part.as_ref().is_none_or(|p| *p == Part::of_model(&model, p.parts, p.index)));
         let step =
             StepConfig { dt, projection: file.projection, threads: 1, vector_unit: None, schedule: Default::default() };
         let fit_window = match file.fit_window {
@@ -644,7 +651,14 @@ impl Scenario {
                     built: (peers.part(), peers.parts()),
                 })
             }
-            None => self.initial.with_agents(Part::of(self.model.n(), peers.parts(), peers.part()).agents),
+            None => {
+                let part = Part::of_model(&self.model, peers.parts(), peers.part());
+                if part.whole_state {
+                    self.initial.clone()
+                } else {
+                    self.initial.with_agents(part.held)
+                }
+            }
         };
         World::part(self.model.clone(), state, self.step, self.start_step, peers)
     }
@@ -717,12 +731,17 @@ fn scenario_data(file: &ScenarioFile, drawn_for: Option<Range<usize>>) -> Result
     }
 }
 
-fn model_spec(file: &ScenarioFile, n: usize) -> Result<ModelSpec, ScenarioError> {
-    let cooperation = match file.kernel {
+/// The cooperation a scenario's `kernel` (and `beta`) names.
+fn cooperation(kernel: KernelKey, beta: f64) -> Cooperation {
+    match kernel {
         KernelKey::MeanField => Cooperation::MeanField,
         KernelKey::Constant => Cooperation::Pairwise(Kernel::Constant),
-        KernelKey::CuckerSmale => Cooperation::Pairwise(Kernel::CuckerSmale { beta: file.beta }),
-    };
+        KernelKey::CuckerSmale => Cooperation::Pairwise(Kernel::CuckerSmale { beta }),
+    }
+}
+
+fn model_spec(file: &ScenarioFile, n: usize) -> Result<ModelSpec, ScenarioError> {
+    let cooperation = cooperation(file.kernel, file.beta);
     let target_law = match file.target_law {
         TargetLawKey::Periodic => TargetLaw::Periodic { a: file.a },
         TargetLawKey::Constant => {
@@ -958,8 +977,8 @@ mod tests {
             match Scenario::parse_part(&text, &overrides, None, memory_estimate(20_000), parts, index) {
                 Ok(sc) => {
                     let part = sc.part.clone().expect("a part scenario names its part");
-                    prop_assert_eq!(sc.initial.n(), part.agents.len());
-                    prop_assert_eq!(part, crate::Part::of(sc.model.n(), parts, index));
+                    prop_assert_eq!(sc.initial.n(), part.held.len());
+                    prop_assert_eq!(part, crate::Part::of_model(&sc.model, parts, index));
                 }
                 Err(e) => prop_assert!(!e.to_string().is_empty()),
             }

@@ -9,12 +9,17 @@
 //! bit for bit, for any count of parts. The target, the moving frame and the dissipated energy
 //! are integrated by every part alike. sim-core knows no transport: [`Peers`] is the caller's.
 //!
-//! Models whose agents sum over all the others (a pairwise kernel, flocking) do not split yet:
-//! [`crate::WorldError::NotSplittable`].
+//! Models whose agents each sum over all the others (a pairwise kernel, flocking) split too, with
+//! every part holding the whole state ([`Part::held`]): a part integrates the agents of its
+//! chunks (the model's, [`Part::of_model`]), each agent summing over all the others in the
+//! single process's order, and after each stage pass every part's new agents are gathered on
+//! every part ([`Replicas`]); the kinetic sum takes the same tree over the model's chunks. Such a
+//! run needs the whole run's memory on every part and divides only the O(N²) work.
 
 use crate::geometry::Vec3;
 use crate::integration::blocks;
 use crate::parallel::{n_chunks, CHUNK};
+use crate::vectors::Vectors;
 use std::ops::{Add, Range};
 use std::sync::{Arc, Mutex};
 
@@ -35,8 +40,8 @@ pub trait Peers: Send + Sync + std::fmt::Debug {
     fn gather_to_first(&self, mine: &[u64], counts: &[usize], all: &mut [u64]);
 }
 
-/// The agents one part holds: a contiguous range of whole chunks of
-/// 1024 agents (the chunks of the mean field).
+/// The agents one part integrates: a contiguous range of whole chunks of the model's (1024
+/// agents for the mean field, fewer where each agent sums over all the others).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Part {
     /// This part's index.
@@ -45,9 +50,15 @@ pub struct Part {
     pub parts: usize,
     /// Its chunks, as indices among the run's chunks.
     pub chunks: Range<usize>,
-    /// Its agents, as indices among the run's agents (empty when there are more parts than
-    /// chunks).
+    /// The agents it integrates, as indices among the run's agents (empty when there are more
+    /// parts than chunks).
     pub agents: Range<usize>,
+    /// The agents its state holds: `agents`, or, where every part holds the whole state, every
+    /// agent of the run.
+    pub held: Range<usize>,
+    /// Every part holds the whole state (a model whose agents each sum over all the others):
+    /// it integrates `agents` and receives the others' after each stage.
+    pub whole_state: bool,
 }
 
 impl Part {
@@ -59,14 +70,39 @@ impl Part {
     ///
     /// If `index >= parts`.
     pub fn of(n: usize, parts: usize, index: usize) -> Part {
+        Self::of_chunks(n, CHUNK, parts, index)
+    }
+
+    /// Part `index` of `parts` of a run of `model`: [`Part::of`] for the mean field; where each
+    /// agent sums over all the others, the same split of the model's smaller chunks, with the
+    /// whole state held.
+    ///
+    /// # Panics
+    ///
+    /// If `index >= parts`.
+    pub fn of_model(model: &crate::Model, parts: usize, index: usize) -> Part {
+        Self::in_chunks(model.n(), model.chunk(), parts, index)
+    }
+
+    /// The part of a run of `n` agents in chunks of `chunk` ([`crate::Model::chunk`]): it holds
+    /// only its own agents in the mean field's chunks, every agent in the others.
+    pub(crate) fn in_chunks(n: usize, chunk: usize, parts: usize, index: usize) -> Part {
+        let part = Self::of_chunks(n, chunk, parts, index);
+        match chunk == CHUNK {
+            true => part,
+            false => Part { held: 0..n, whole_state: true, ..part },
+        }
+    }
+
+    fn of_chunks(n: usize, chunk: usize, parts: usize, index: usize) -> Part {
         assert!(index < parts, "part {index} of {parts}");
-        let k = n_chunks(n, CHUNK);
+        let k = n_chunks(n, chunk);
         // In u128: `index · k` overflows usize for a count of agents from a file or a flag that
         // is refused as too large only after its part is known.
         let bound = |i: usize| (i as u128 * k as u128 / parts as u128) as usize;
         let chunks = bound(index)..bound(index + 1);
-        let agents = chunks.start.saturating_mul(CHUNK).min(n)..chunks.end.saturating_mul(CHUNK).min(n);
-        Part { index, parts, chunks, agents }
+        let agents = chunks.start.saturating_mul(chunk).min(n)..chunks.end.saturating_mul(chunk).min(n);
+        Part { index, parts, chunks, held: agents.clone(), agents, whole_state: false }
     }
 }
 
@@ -173,13 +209,14 @@ struct Buffers {
 }
 
 impl Splitting {
-    /// The splitting of a run of `n` agents for the part `peers` stands for.
-    pub(crate) fn new(n: usize, peers: Arc<dyn Peers>) -> Self {
+    /// The splitting of a run of `n` agents in chunks of `chunk` for the part `peers` stands
+    /// for.
+    pub(crate) fn new(n: usize, chunk: usize, peers: Arc<dyn Peers>) -> Self {
         let (index, parts) = (peers.part(), peers.parts());
-        let chunks = n_chunks(n, CHUNK);
+        let chunks = n_chunks(n, chunk);
         let (mut roots, mut counts, mut mine) = (Vec::new(), Vec::new(), 0..0);
         for r in 0..parts {
-            let owned = Part::of(n, parts, r).chunks;
+            let owned = Part::of_chunks(n, chunk, parts, r).chunks;
             let trees = blocks::subtrees(owned, chunks);
             if r == index {
                 mine = roots.len()..roots.len() + trees.len();
@@ -193,7 +230,7 @@ impl Splitting {
             counts: vec![0; parts],
         };
         Splitting {
-            part: Part::of(n, parts, index),
+            part: Part::of_chunks(n, chunk, parts, index),
             peers,
             n,
             chunks,
@@ -259,6 +296,84 @@ impl Splitting {
     }
 }
 
+/// One part of a split run whose agents each sum over all the others ([`Part::of_model`]): it
+/// holds the whole state and integrates its own chunks; after each stage pass, [`Replicas::share`]
+/// hands its agents to every other part and takes theirs, so that the next stage reads the
+/// whole run's state, as on one process. Held by the integrator.
+#[derive(Debug)]
+pub(crate) struct Replicas {
+    /// The part, its whole state held.
+    part: Part,
+    /// The kinetic sum's tree over the model's chunks.
+    tree: Splitting,
+    /// The words each part sends: 6 per agent it integrates.
+    counts: Vec<usize>,
+    /// The exchange's buffers, allocated once (a step allocates nothing).
+    buffers: Mutex<Buffers>,
+}
+
+impl Replicas {
+    /// The part `peers` stands for of a run of `model`.
+    pub(crate) fn new(model: &crate::Model, peers: Arc<dyn Peers>) -> Self {
+        let (n, parts) = (model.n(), peers.parts());
+        let part = Part::of_model(model, parts, peers.part());
+        let counts: Vec<usize> = (0..parts).map(|r| 6 * Part::of_model(model, parts, r).agents.len()).collect();
+        let buffers =
+            Buffers { mine: Vec::with_capacity(6 * part.agents.len()), all: vec![0; 6 * n], counts: Vec::new() };
+        let tree = Splitting::new(n, model.chunk(), peers);
+        Replicas { part, tree, counts, buffers: Mutex::new(buffers) }
+    }
+
+    /// The agents this part integrates (and the whole run's, which it holds).
+    pub(crate) fn part(&self) -> &Part {
+        &self.part
+    }
+
+    /// The run's [`blocks::tree_sum`] over the model's chunks from the partials of this part's
+    /// chunks (`own`, in order): the same bits on every part (a collective call).
+    pub(crate) fn tree_sum<P, T>(&self, own: &[P], get: impl Fn(&P) -> T + Copy) -> T
+    where
+        T: Words + Add<Output = T>,
+    {
+        self.tree.tree_over(|c| get(&own[c]))
+    }
+
+    /// Writes every other part's agents of `q` and `p` (whole-run vectors) into this part's, and
+    /// this part's into theirs (a collective call): raw bits, so every part then holds the state
+    /// one process would.
+    pub(crate) fn share(&self, q: &mut Vectors, p: &mut Vectors) {
+        let mut guard = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
+        let Buffers { mine, all, .. } = &mut *guard;
+        mine.clear();
+        let own = self.part.agents.clone();
+        for v in [&*q, &*p] {
+            for c in v.slices().range(own.clone()).components() {
+                mine.extend(c.iter().map(|x| x.to_bits()));
+            }
+        }
+        self.tree.peers.all_gather(mine, &self.counts, all);
+        let (mut at, mut first) = (0, 0);
+        for (r, &count) in self.counts.iter().enumerate() {
+            let len = count / 6;
+            if r != self.part.index {
+                let words = &all[at..at + count];
+                let mut components = words.chunks_exact(len.max(1));
+                for v in [&mut *q, &mut *p] {
+                    let mut slices = v.slices_mut();
+                    for c in slices.range_mut(first..first + len) {
+                        let from = components.next().unwrap_or(&[]);
+                        for (x, w) in c.iter_mut().zip(from) {
+                            *x = f64::from_bits(*w);
+                        }
+                    }
+                }
+            }
+            at += count;
+            first += len;
+        }
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -307,20 +422,36 @@ pub(crate) mod tests {
         parts: usize,
         barrier: Barrier,
         slots: Mutex<Vec<Vec<u64>>>,
+        /// Each part's call: which one, and the counts it gave.
+        kinds: Mutex<Vec<(u64, Vec<usize>)>>,
     }
 
     impl Threads {
         /// `parts` peers that reach one another.
         pub(crate) fn team(parts: usize) -> Vec<Arc<dyn Peers>> {
-            let board =
-                Arc::new(Board { parts, barrier: Barrier::new(parts), slots: Mutex::new(vec![Vec::new(); parts]) });
+            let board = Arc::new(Board {
+                parts,
+                barrier: Barrier::new(parts),
+                slots: Mutex::new(vec![Vec::new(); parts]),
+                kinds: Mutex::new(vec![(0, Vec::new()); parts]),
+            });
             (0..parts).map(|index| Arc::new(Threads { index, board: board.clone() }) as Arc<dyn Peers>).collect()
         }
 
-        fn exchange(&self, mine: &[u64], counts: &[usize], all: &mut [u64], receive: bool) {
+        /// One collective call: `kind` names it, so that parts making different calls fail the
+        /// test (MPI would hang or mix their words up).
+        fn exchange(&self, kind: u64, mine: &[u64], counts: &[usize], all: &mut [u64], receive: bool) {
             assert_eq!(mine.len(), counts[self.index], "part {} sends what its count says", self.index);
             self.board.slots.lock().unwrap()[self.index] = mine.to_vec();
+            self.board.kinds.lock().unwrap()[self.index] = (kind, counts.to_vec());
             self.board.barrier.wait();
+            {
+                let kinds = self.board.kinds.lock().unwrap();
+                assert!(
+                    kinds.iter().all(|k| *k == kinds[self.index]),
+                    "the parts made different collective calls: {kinds:?}"
+                );
+            }
             if receive {
                 let slots = self.board.slots.lock().unwrap();
                 let mut at = 0;
@@ -343,10 +474,10 @@ pub(crate) mod tests {
             self.board.parts
         }
         fn all_gather(&self, mine: &[u64], counts: &[usize], all: &mut [u64]) {
-            self.exchange(mine, counts, all, true);
+            self.exchange(1, mine, counts, all, true);
         }
         fn gather_to_first(&self, mine: &[u64], counts: &[usize], all: &mut [u64]) {
-            self.exchange(mine, counts, all, self.index == 0);
+            self.exchange(2, mine, counts, all, self.index == 0);
         }
     }
 
@@ -453,12 +584,16 @@ pub(crate) mod tests {
         let err = Scenario::parse_part(text, &raw, Some(zero.clone()), u64::MAX, 3, 1).unwrap_err();
         assert!(err.to_string().contains("agent 5000"), "{err}");
         assert_eq!(err.to_string(), Scenario::parse(text, &raw, Some(zero)).unwrap_err().to_string());
-        let flocking = scenario::builtin("paper-flocking-complete").unwrap();
-        let err = Scenario::parse_part(flocking, &[], None, u64::MAX, 2, 0).unwrap_err();
-        assert_eq!(err, ScenarioError::World(WorldError::NotSplittable));
+        // Where each agent sums over all the others, every part holds the whole run.
+        let pairwise = ["random.n=10000".to_string(), "kernel=constant".into()];
+        let err = Scenario::parse_part(text, &pairwise, None, needed, 3, 1).unwrap_err();
+        assert!(matches!(err, ScenarioError::PartTooLarge { n: 10_000, total: 10_000, .. }), "{err:?}");
+        assert!(err.to_string().contains("holds the whole state; use fewer parts"), "{err}");
+        let sc = Scenario::parse_part(text, &pairwise, None, all, 3, 1).unwrap();
+        assert_eq!(sc.initial, Scenario::parse(text, &pairwise, None).unwrap().initial);
     }
 
-    /// Every entry of the golden manifest whose model splits gives its hashes on 2 and 3 parts.
+    /// Every entry of the golden manifest gives its hashes on 2 and 3 parts.
     #[test]
     fn split_runs_give_the_golden_manifests_hashes() {
         use crate::golden::{GoldenError, Manifest, RunOn};
@@ -474,18 +609,13 @@ pub(crate) mod tests {
                     handles.into_iter().map(|h| h.join().unwrap()).collect()
                 });
                 for result in results {
-                    match result {
-                        Err(GoldenError::World { source: crate::WorldError::NotSplittable, .. }) => {}
-                        Err(e) => panic!("{e}"),
-                        Ok(hashes) => {
-                            assert_eq!(hashes, entry.hashes, "{} on {parts} parts", entry.name);
-                            checked += 1;
-                        }
-                    }
+                    let hashes = result.unwrap_or_else(|e| panic!("{e}"));
+                    assert_eq!(hashes, entry.hashes, "{} on {parts} parts", entry.name);
+                    checked += 1;
                 }
             }
         }
-        assert!(checked >= 8 * 5, "only {checked} part runs were checked");
+        assert_eq!(checked, manifest.entries.len() * (2 + 3), "every entry on every part");
     }
 
     /// The whole run's hash, metrics and (every `every` steps) state at each of `steps` steps.
@@ -504,32 +634,50 @@ pub(crate) mod tests {
             .collect()
     }
 
-    /// Every splittable built-in scenario at several chunks' worth of agents, split into 1–5
-    /// parts (threads here, processes in sim-mpi), on both schedules, hashing in the step or
+    /// Every built-in scenario at several chunks' worth of agents, and the models whose agents
+    /// sum over all the others (pairwise kernels, flocking, on the sphere and flat), split into
+    /// 1–5 parts (threads here, processes in sim-mpi), on both schedules, hashing in the step or
     /// not: the whole run's hash, metrics and state at every step, on every part.
     #[test]
     fn a_split_run_has_the_whole_runs_bits_at_every_step() {
         use crate::{scenario, Scenario, Schedule};
-        let mut split_ones = 0;
+        let random = scenario::builtin("large-random").unwrap();
+        let quadratic = |n: usize, set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).chain([format!("random.n={n}")]).collect();
+            (format!("{set:?}"), random, set, vec![(Schedule::Stages, true)])
+        };
+        let mut cases = vec![
+            quadratic(300, &["kernel=constant"]),
+            quadratic(300, &["kernel=cucker-smale", "beta=0.3", "law=exact"]),
+            quadratic(2100, &["kernel=cucker-smale", "beta=0.5"]),
+            quadratic(300, &["psi=1"]),
+            quadratic(300, &["psi=1", "kernel=cucker-smale", "beta=0.5", "k0=0.5"]),
+            quadratic(300, &["psi=1", "model=flat", "law=target"]),
+            quadratic(300, &["kernel=constant", "model=flat", "law=none"]),
+        ];
         for (name, text) in scenario::BUILTIN {
             for (n, schedule, hashing) in
                 [(3500, Schedule::Stages, false), (2100, Schedule::Streaming, true), (700, Schedule::Auto, true)]
             {
-                let set = [format!("random.n={n}")];
-                let Ok(mut sc) = Scenario::parse(
-                    text,
-                    if name.starts_with("large") || text.contains("[random]") { &set } else { &[] },
-                    None,
-                ) else {
-                    continue;
+                let set = if name.starts_with("large") || text.contains("[random]") {
+                    vec![format!("random.n={n}")]
+                } else {
+                    vec![]
                 };
+                cases.push((format!("{name} n {n} {schedule}"), *text, set, vec![(schedule, hashing)]));
+            }
+        }
+        let (mut split_ones, mut whole_state_parts) = (0, 0);
+        for (name, text, set, runs) in &cases {
+            for &(schedule, hashing) in runs {
+                let mut sc = Scenario::parse(text, set, None).unwrap_or_else(|e| panic!("{name}: {e}"));
                 sc.step.schedule = schedule;
                 let Ok(mut whole) = sc.world() else { continue }; // streaming: a model it does not fit
                 whole.hash_every_step(hashing);
                 let expect = trace(&mut whole, 12, 4);
                 for parts in 1..=5 {
                     let team = Threads::team(parts);
-                    let traces: Vec<Result<Trace, crate::WorldError>> = std::thread::scope(|s| {
+                    let traces: Vec<Result<(Trace, Part), crate::WorldError>> = std::thread::scope(|s| {
                         let handles: Vec<_> = team
                             .iter()
                             .map(|peers| {
@@ -537,44 +685,39 @@ pub(crate) mod tests {
                                 s.spawn(move || {
                                     let mut w = sc.world_part(peers.clone())?;
                                     w.hash_every_step(hashing);
-                                    Ok(trace(&mut w, 12, 4))
+                                    let part = w.part_of_run().expect("a part").clone();
+                                    Ok((trace(&mut w, 12, 4), part))
                                 })
                             })
                             .collect();
                         handles.into_iter().map(|h| h.join().unwrap()).collect()
                     });
                     for (r, t) in traces.into_iter().enumerate() {
-                        match t {
-                            Err(crate::WorldError::NotSplittable) => assert!(sc.model.chunk() != CHUNK, "{name}"),
-                            Err(e) => panic!("{name}: {e}"),
-                            Ok(t) => {
-                                split_ones += 1;
-                                for (s, (got, want)) in t.iter().zip(&expect).enumerate() {
-                                    assert_eq!(
-                                        got.0, want.0,
-                                        "{name} n {n} {schedule}: hash at step {s}, part {r} of {parts}"
-                                    );
-                                    assert_eq!(got.1, want.1, "{name} n {n}: metrics at step {s}, part {r} of {parts}");
-                                    let want_state = if r == 0 { want.2.clone() } else { None };
-                                    assert_eq!(
-                                        got.2, want_state,
-                                        "{name} n {n}: state at step {s}, part {r} of {parts}"
-                                    );
-                                }
-                            }
+                        let (t, part) = t.unwrap_or_else(|e| panic!("{name}: {e}"));
+                        split_ones += 1;
+                        assert_eq!(part, Part::of_model(&sc.model, parts, r));
+                        let whole_state = sc.model.chunk() != CHUNK;
+                        assert_eq!(part.whole_state, whole_state);
+                        assert_eq!(part.held, if whole_state { 0..sc.model.n() } else { part.agents.clone() });
+                        whole_state_parts += usize::from(whole_state);
+                        for (s, (got, want)) in t.iter().zip(&expect).enumerate() {
+                            assert_eq!(got.0, want.0, "{name}: hash at step {s}, part {r} of {parts}");
+                            assert_eq!(got.1, want.1, "{name}: metrics at step {s}, part {r} of {parts}");
+                            let want_state = if r == 0 { want.2.clone() } else { None };
+                            assert_eq!(got.2, want_state, "{name}: state at step {s}, part {r} of {parts}");
                         }
                     }
                 }
             }
         }
-        assert!(split_ones > 40, "only {split_ones} split runs were checked");
+        assert!(split_ones > 100 && whole_state_parts > 50, "only {split_ones} split runs were checked");
     }
 
     proptest::proptest! {
         /// Any count of parts, any partials: every part gets the whole tree's sum, bit for bit.
         #[test]
-        fn every_part_gets_the_whole_trees_sum(n in 1usize..20_000, parts in 1usize..10, seed: u64) {
-            let k = n_chunks(n, CHUNK);
+        fn every_part_gets_the_whole_trees_sum(n in 1usize..20_000, parts in 1usize..10, chunk in proptest::sample::select(vec![4, 17, 32, CHUNK]), seed: u64) {
+            let k = n_chunks(n, chunk);
             let mut rng = crate::init::SplitMix64::new(seed);
             let partials: Vec<Both<f64, Vec3>> = (0..k).map(|_| Both(rng.next_f64() - 0.5, rng.on_sphere() * 1e3)).collect();
             let whole = blocks::tree_sum(&partials, |x| *x);
@@ -583,7 +726,7 @@ pub(crate) mod tests {
                 let handles: Vec<_> = team.iter().map(|peers| {
                     let partials = &partials;
                     s.spawn(move || {
-                        let split = Splitting::new(n, peers.clone());
+                        let split = Splitting::new(n, chunk, peers.clone());
                         let mine = &partials[split.part().chunks.clone()];
                         split.tree_over(|c| mine[c])
                     })

@@ -243,6 +243,12 @@ impl<'a> SlicesMut<'a> {
     pub fn into_components(self) -> [&'a mut [f64]; 3] {
         [self.x, self.y, self.z]
     }
+
+    /// The vectors of `range`, mutable for as long as these.
+    #[inline(always)]
+    pub fn into_range(self, range: std::ops::Range<usize>) -> SlicesMut<'a> {
+        SlicesMut { x: &mut self.x[range.clone()], y: &mut self.y[range.clone()], z: &mut self.z[range] }
+    }
 }
 
 impl SlicesMut<'_> {

@@ -5,7 +5,7 @@ use crate::integration::{Input, Rk4, Schedule};
 use crate::model::{Geometry, Model, TargetLaw};
 use crate::parallel::Exec;
 use crate::simd::{VectorUnit, VectorUnitError};
-use crate::split::{Part, Peers, Splitting, Words};
+use crate::split::{Part, Peers, Replicas, Splitting, Words};
 use crate::state::{State, StateError};
 use crate::vectors::Vectors;
 use crate::Metrics;
@@ -71,12 +71,6 @@ pub enum WorldError {
     /// The streaming schedule was asked for a model whose agents couple otherwise.
     #[error("the streaming schedule needs model = \"sphere\" with the mean field (no kernel) and psi = 0")]
     ScheduleNotForModel,
-    /// A split run ([`World::part`]) of a model whose agents each sum over all the others.
-    #[error(
-        "this model does not split across processes yet: a pairwise kernel or flocking (psi ≠ 0) sums over every \
-         other agent; use the mean field with psi = 0, or one process"
-    )]
-    NotSplittable,
     /// A scenario parsed for one part of a split run, built as another part or as the whole run.
     #[error(
         "the scenario holds the agents of part {} of {} and cannot be built as part {} of {}: parse it for the part \
@@ -146,8 +140,9 @@ impl World {
     }
 
     /// One part of a run split across processes (`sim-mpi`), resuming at `step`: `state` holds
-    /// the target and the agents of [`Part::of`]`(model.n(), peers.parts(), peers.part())`, and
-    /// every part steps in lockstep with the others, whose sums reach it through `peers`. Every
+    /// the target and the agents [`Part::of_model`]`(&model, peers.parts(), peers.part())`
+    /// holds (its own, or every agent where each sums over all the others), and every part
+    /// steps in lockstep with the others, whose sums and agents reach it through `peers`. Every
     /// part's agents then have the bits the whole run gives them, and [`World::state_hash`],
     /// [`World::metrics`], [`World::gather_state`] and [`World::is_finite`] are of the whole run
     /// (each a collective call: every part makes it).
@@ -158,11 +153,7 @@ impl World {
         step: u64,
         peers: std::sync::Arc<dyn Peers>,
     ) -> Result<Self, WorldError> {
-        if !model.splits() {
-            return Err(WorldError::NotSplittable);
-        }
-        let split = Splitting::new(model.n(), peers);
-        Self::build(model, state, config, step, Some(split))
+        Self::build(model, state, config, step, Some(peers))
     }
 
     fn build(
@@ -170,36 +161,43 @@ impl World {
         state: State,
         config: StepConfig,
         step: u64,
-        split: Option<Splitting>,
+        peers: Option<std::sync::Arc<dyn Peers>>,
     ) -> Result<Self, WorldError> {
         if !(config.dt.is_finite() && config.dt > 0.0) {
             return Err(WorldError::InvalidTimeStep { dt: config.dt });
         }
-        let held = split.as_ref().map_or(model.n(), |s| s.part().agents.len());
+        let held = peers.as_ref().map_or(model.n(), |p| Part::of_model(&model, p.parts(), p.part()).held.len());
         check_state(&model, &state, held)?;
         check_step(step)?;
         if model.spec().geometry != Geometry::Sphere && config.projection {
             return Err(WorldError::ProjectionOnFlat);
         }
-        let rk4 = Rk4::with_schedule(&model, config.schedule, held).ok_or(WorldError::ScheduleNotForModel)?;
+        let mut rk4 = Rk4::with_schedule(&model, config.schedule, held).ok_or(WorldError::ScheduleNotForModel)?;
         let mut exec = Exec::with_threads(config.threads)?;
         if let Some(unit) = config.vector_unit {
             exec = exec.with_unit(unit)?;
         }
-        if let Some(split) = split {
-            exec = exec.with_split(split);
+        match peers {
+            // The part's sums are its subtrees of every sum; the rest is the others'.
+            Some(peers) if model.holds_part() => {
+                exec = exec.with_split(Splitting::new(model.n(), model.chunk(), peers))
+            }
+            // The part holds the whole state: every sum is taken whole, but the step's.
+            Some(peers) => rk4.replicate(Replicas::new(&model, peers)),
+            None => {}
         }
         Ok(World { model, state, step, config, held: Vec3::zeros(), rk4, exec })
     }
 
-    /// The agents this world holds, when it is a part of a split run ([`World::part`]).
+    /// The agents this world integrates and holds, when it is a part of a split run
+    /// ([`World::part`]).
     pub fn part_of_run(&self) -> Option<&Part> {
-        self.exec.split().map(|s| s.part())
+        self.exec.split().map(|s| s.part()).or_else(|| self.rk4.replicas().map(|r| r.part()))
     }
 
     /// The agents this world holds: all of the model's, or its part's.
     fn held(&self) -> usize {
-        self.exec.split().map_or(self.model.n(), |s| s.part().agents.len())
+        self.part_of_run().map_or(self.model.n(), |p| p.held.len())
     }
 
     /// Advances one step. Cannot fail: non-finite values or drift show up in the diagnostics.
@@ -268,8 +266,12 @@ impl World {
     }
 
     /// The whole run's state: this one, or, on a split run, every part's agents gathered on
-    /// part 0 (`None` on the others; a collective call).
+    /// part 0 (`None` on the others; a collective call, but where a part holds every agent).
     pub fn gather_state(&self) -> Option<Cow<'_, State>> {
+        // Whole here already: the run's, or a part's that holds every agent.
+        if let Some(part) = self.part_of_run().filter(|p| p.whole_state) {
+            return (part.index == 0).then_some(Cow::Borrowed(&self.state));
+        }
         let Some(split) = self.exec.split() else {
             return Some(Cow::Borrowed(&self.state));
         };

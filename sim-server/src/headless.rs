@@ -79,7 +79,8 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
         Some((peers, memory)) => {
             let sc = args.scenario.load_part(&extra, peers.parts(), peers.part(), *memory)?;
             if peers.part() == 0 && args.states.is_some() {
-                crate::memory::check_gather(sc.model.n(), sc.initial.n(), *memory)?;
+                let whole_state = sc.part.as_ref().is_some_and(|p| p.whole_state);
+                crate::memory::check_gather(sc.model.n(), sc.initial.n(), whole_state, *memory)?;
             }
             let world = sc.world_part(peers.clone())?;
             (sc, world)

@@ -48,8 +48,12 @@ pub fn check_shared(snapshot_bytes: u64, n: usize, samples: u64) -> Result<()> {
 }
 
 /// Refuses `--states` on part 0 of a split run (`sim-mpi`) when gathering the whole state of `n`
-/// agents beside its own `held` ones does not fit in its share of the host's memory.
-pub fn check_gather(n: usize, held: usize, share: u64) -> Result<()> {
+/// agents beside its own `held` ones does not fit in its share of the host's memory (where every
+/// part holds the whole state, `whole_state`, nothing is gathered).
+pub fn check_gather(n: usize, held: usize, whole_state: bool, share: u64) -> Result<()> {
+    if whole_state {
+        return Ok(());
+    }
     let (own, gather) =
         (sim_core::scenario::memory_estimate(held as u64), sim_core::scenario::gather_estimate(n as u64));
     if own.saturating_add(gather) > share {

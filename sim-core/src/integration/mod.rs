@@ -19,14 +19,14 @@ mod updates;
 use crate::geometry::Vec3;
 use crate::model::Model;
 use crate::parallel::Exec;
-use crate::split::Both;
+use crate::split::{Both, Replicas};
 use crate::state::State;
 use crate::vectors::Vectors;
 use blocks::{FinalChunkSums, Scratch};
 use streaming::Partials;
 
 /// The RK4 stage buffers (working memory only; the state lives in [`State`]).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub(crate) struct Rk4 {
     /// The inputs of stages 2–4 (`y + c_s h k_s`), used alternately: whole on the general stage
     /// passes, their non-agent variables only on the others.
@@ -48,6 +48,9 @@ pub(crate) struct Rk4 {
     /// The state is the one the last step wrote, so that `hashes` and `positions` describe it
     /// (until [`Rk4::forget`] or [`Rk4::set_hashing`]).
     fresh: bool,
+    /// On a part of a split run that holds the whole state: the chunks it integrates and the
+    /// exchange of every part's agents after each stage pass.
+    replicas: Option<Replicas>,
 }
 
 /// The state hash's chunk hashes, computed in the step's last pass while the agents are in cache.
@@ -164,7 +167,21 @@ impl Rk4 {
             hashes: ChunkHashes::default(),
             positions: None,
             fresh: false,
+            replicas: None,
         })
+    }
+
+    /// Integrates only the chunks of `replicas`' part, and shares them with the other parts
+    /// after each stage pass (a model whose agents each sum over all the others: on the general
+    /// stage passes).
+    pub(crate) fn replicate(&mut self, replicas: Replicas) {
+        debug_assert!(self.streaming.is_none() && self.acc_q.len() == replicas.part().held.len());
+        self.replicas = Some(replicas);
+    }
+
+    /// The part this integrator steps, when it holds the whole state of a split run.
+    pub(crate) fn replicas(&self) -> Option<&Replicas> {
+        self.replicas.as_ref()
     }
 
     /// Computes the chunk hashes of the state hash in each step's last pass (see

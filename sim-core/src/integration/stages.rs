@@ -12,9 +12,10 @@ use crate::geometry::Vec3;
 use crate::hash::chunk_hash;
 use crate::model::{Cooperation, Model, Small};
 use crate::parallel::{n_chunks, Exec};
-use crate::split::Both;
+use crate::split::{Both, Replicas};
 use crate::state::State;
-use crate::vectors::Vectors;
+use crate::vectors::{SlicesMut, Vectors};
+use std::ops::Range;
 
 impl Rk4 {
     /// One step on [`super::Schedule::Stages`], with the last step's sum of the positions when
@@ -30,6 +31,7 @@ impl Rk4 {
             acc_p: &mut self.acc_p,
             scratch: &mut self.scratch,
             exec,
+            replicas: self.replicas.as_ref(),
             sum: self.positions.take(),
         };
         let k1 = pass.stage(&input.at(t), y, y, a, half, true);
@@ -97,6 +99,9 @@ struct Pass<'a> {
     acc_p: &'a mut Vectors,
     scratch: &'a mut Scratch,
     exec: &'a Exec,
+    /// On a part of a split run that holds the whole state: the part's chunks are the ones the
+    /// passes integrate, shared with the other parts after each.
+    replicas: Option<&'a Replicas>,
     /// The sum of the positions the last pass wrote (the next stage's input), for its mean; or
     /// of the step's start, carried over from the last step.
     sum: Option<Vec3>,
@@ -106,34 +111,48 @@ impl Pass<'_> {
     /// Stages 1–3: `k_s = f(input)`, `next = y + h k_s`, `acc (+)= weight · k_s`, and the sum of
     /// `next`'s positions for the next stage's mean, while they are in cache.
     fn stage(&mut self, u: &Vec3, input: &State, y: &State, next: &mut State, h: f64, first: bool) -> Small {
-        let (model, exec) = (self.model, self.exec);
+        let (model, exec, replicas) = (self.model, self.exec, self.replicas);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
         let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
         let Scratch { directions, stage_sums, .. } = scratch;
         let directions: &[Vec3] = directions;
         let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
-        let parts = ((&mut next.q, &mut next.p), (acc_q, acc_p));
-        let sum_next = model.spec().cooperation == Cooperation::MeanField;
-        exec.map_chunks(chunk, parts, stage_sums, |c, ((mut nq, mut np), (mut aq, mut ap))| {
-            let base = c * chunk;
-            let r = base..base + nq.len();
-            let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
-                let (i, j) = (base + start, start..start + len);
-                let (dq, yq, yp) = (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
-                let yp = yp.range(i..i + len);
-                let (nq, np, aq, ap) =
-                    (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-                let dp = block.a();
-                for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
-                    stage_update(vector_unit, n, a, y, d, h, first);
-                }
-                for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
-                    stage_update(vector_unit, n, a, y, d, h, first);
-                }
+        let (chunks, agents) = own(model, replicas, next.q.len());
+        let a = || agents.clone();
+        let parts = ((cut(&mut next.q, a()), cut(&mut next.p, a())), (cut(acc_q, a()), cut(acc_p, a())));
+        // A part that holds the whole state has every input; the mean is summed from it whole.
+        let sum_next = model.spec().cooperation == Cooperation::MeanField && replicas.is_none();
+        let stage_sums = &mut stage_sums[chunks.clone()];
+        if !agents.is_empty() {
+            exec.map_chunks(chunk, parts, stage_sums, |c, ((mut nq, mut np), (mut aq, mut ap))| {
+                let base = (chunks.start + c) * chunk;
+                let r = base..base + nq.len();
+                let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
+                    let (i, j) = (base + start, start..start + len);
+                    let (dq, yq, yp) =
+                        (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
+                    let yp = yp.range(i..i + len);
+                    let (nq, np, aq, ap) =
+                        (nq.range_mut(j.clone()), np.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                    let dp = block.a();
+                    for (n, a, y, d) in zip4(nq, aq, [yq.x, yq.y, yq.z], [dq.x, dq.y, dq.z]) {
+                        stage_update(vector_unit, n, a, y, d, h, first);
+                    }
+                    for (n, a, y, d) in zip4(np, ap, [yp.x, yp.y, yp.z], dp) {
+                        stage_update(vector_unit, n, a, y, d, h, first);
+                    }
+                });
+                (kinetic, if sum_next { chunk_sum(nq.as_slices()) } else { Vec3::zeros() })
             });
-            (kinetic, if sum_next { chunk_sum(nq.as_slices()) } else { Vec3::zeros() })
-        });
-        let Both(kinetic, sum) = exec.tree_sum(stage_sums, |(k, s)| Both(*k, *s));
+        }
+        let Both(kinetic, sum) = match replicas {
+            Some(replicas) => {
+                let sums = replicas.tree_sum(stage_sums, |(k, s)| Both(*k, *s));
+                replicas.share(&mut next.q, &mut next.p);
+                sums
+            }
+            None => exec.tree_sum(stage_sums, |(k, s)| Both(*k, *s)),
+        };
         self.sum = sum_next.then_some(sum);
         model.small_derivative(input, &stage, kinetic)
     }
@@ -148,37 +167,65 @@ impl Pass<'_> {
         h6: f64,
         hashes: &mut ChunkHashes,
     ) -> (Small, Option<Vec3>) {
-        let (model, exec) = (self.model, self.exec);
+        let (model, exec, replicas) = (self.model, self.exec, self.replicas);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
         let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
         let Scratch { directions, finals, .. } = scratch;
         let directions: &[Vec3] = directions;
         let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
-        let sum_next = model.spec().cooperation == Cooperation::MeanField;
-        let parts = ((&mut y.q, &mut y.p), (acc_q, acc_p));
-        exec.map_chunks(chunk, parts, finals, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
-            let base = c * chunk;
-            let r = base..base + yq.len();
-            let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
-                let (i, j) = (base + start, start..start + len);
-                let dq = input.p.slices().range(i..i + len);
-                let (yq, yp, aq, ap) =
-                    (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
-                let dp = block.a();
-                for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
-                    final_update(vector_unit, y, a, d, h6);
-                }
-                for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
-                    final_update(vector_unit, y, a, d, h6);
-                }
+        let (chunks, agents) = own(model, replicas, y.q.len());
+        let sum_next = model.spec().cooperation == Cooperation::MeanField && replicas.is_none();
+        let a = || agents.clone();
+        let parts = ((cut(&mut y.q, a()), cut(&mut y.p, a())), (cut(acc_q, a()), cut(acc_p, a())));
+        let own_finals = &mut finals[chunks.clone()];
+        if !agents.is_empty() {
+            exec.map_chunks(chunk, parts, own_finals, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
+                let base = (chunks.start + c) * chunk;
+                let r = base..base + yq.len();
+                let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
+                    let (i, j) = (base + start, start..start + len);
+                    let dq = input.p.slices().range(i..i + len);
+                    let (yq, yp, aq, ap) =
+                        (yq.range_mut(j.clone()), yp.range_mut(j.clone()), aq.range_mut(j.clone()), ap.range_mut(j));
+                    let dp = block.a();
+                    for (y, a, d) in yq.into_iter().zip(aq).zip([dq.x, dq.y, dq.z]).map(|((y, a), d)| (y, a, d)) {
+                        final_update(vector_unit, y, a, d, h6);
+                    }
+                    for (y, a, d) in yp.into_iter().zip(ap).zip(dp).map(|((y, a), d)| (y, a, d)) {
+                        final_update(vector_unit, y, a, d, h6);
+                    }
+                });
+                // The chunk is still in cache: summing and hashing it now costs a fraction of a pass.
+                let (q, p) = (yq.as_slices(), yp.as_slices());
+                let positions = if sum_next { chunk_sum(q) } else { Vec3::zeros() };
+                FinalChunkSums { kinetic, positions, hash: if hash { chunk_hash(vector_unit, q, p) } else { 0 } }
             });
-            // The chunk is still in cache: summing and hashing it now costs a fraction of a pass.
-            let (q, p) = (yq.as_slices(), yp.as_slices());
-            let positions = if sum_next { chunk_sum(q) } else { Vec3::zeros() };
-            FinalChunkSums { kinetic, positions, hash: if hash { chunk_hash(vector_unit, q, p) } else { 0 } }
-        });
-        let (kinetic, positions) = combine_finals(exec, finals, hashes);
+        }
+        let (kinetic, positions) = match replicas {
+            Some(replicas) => {
+                // Only the O(N) paths hash in the step, and these chunks are not the hash's.
+                debug_assert!(!hash);
+                let Both(kinetic, positions) = replicas.tree_sum(own_finals, |f| Both(f.kinetic, f.positions));
+                replicas.share(&mut y.q, &mut y.p);
+                (kinetic, positions)
+            }
+            None => combine_finals(exec, finals, hashes),
+        };
         (model.small_derivative(input, &stage, kinetic), sum_next.then_some(positions))
+    }
+}
+
+/// The agents `r` of `v`, to cut into chunks.
+fn cut(v: &mut Vectors, r: Range<usize>) -> SlicesMut<'_> {
+    v.slices_mut().into_range(r)
+}
+
+/// The chunks a pass integrates and their agents, in a state of `held` agents: all of them, or
+/// the part's of a part that holds the whole state.
+fn own(model: &Model, replicas: Option<&Replicas>, held: usize) -> (Range<usize>, Range<usize>) {
+    match replicas {
+        Some(r) => (r.part().chunks.clone(), r.part().agents.clone()),
+        None => (0..n_chunks(held, model.chunk()), 0..held),
     }
 }
 

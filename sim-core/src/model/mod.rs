@@ -271,17 +271,13 @@ impl Model {
     /// smaller still for few agents, so that even N = 100 makes enough chunks (25) to share
     /// evenly between threads. It depends on the model only, never on the threads.
     pub(crate) fn chunk(&self) -> usize {
-        let quadratic = self.spec.psi != 0.0 || matches!(self.spec.cooperation, Cooperation::Pairwise(_));
-        if quadratic {
-            (self.spec.n / 64).clamp(4, crate::parallel::PAIRWISE_CHUNK)
-        } else {
-            crate::parallel::CHUNK
-        }
+        chunk_for(self.spec.n, self.spec.cooperation, self.spec.psi)
     }
 
-    /// Whether a run of this model splits into parts of whole chunks ([`crate::Part`]): its
-    /// agents couple only through sums over all of them, in chunks of the split's size.
-    pub(crate) fn splits(&self) -> bool {
+    /// Whether a part of a run split across processes holds only the agents it integrates
+    /// ([`crate::Part::held`]): its agents couple only through sums over all of them, in chunks
+    /// of 1024; the others' agents each sum over all the others.
+    pub(crate) fn holds_part(&self) -> bool {
         self.chunk() == crate::parallel::CHUNK
     }
 
@@ -291,5 +287,16 @@ impl Model {
     pub(crate) fn is_local_sphere(&self) -> bool {
         let s = &self.spec;
         s.geometry == Geometry::Sphere && s.cooperation == Cooperation::MeanField && s.psi == 0.0
+    }
+}
+
+/// [`Model::chunk`] of a model of `n` agents with this cooperation and flocking weight `psi`
+/// (for a scenario that is not yet a model).
+pub(crate) fn chunk_for(n: usize, cooperation: Cooperation, psi: f64) -> usize {
+    let quadratic = psi != 0.0 || matches!(cooperation, Cooperation::Pairwise(_));
+    if quadratic {
+        (n / 64).clamp(4, crate::parallel::PAIRWISE_CHUNK)
+    } else {
+        crate::parallel::CHUNK
     }
 }

@@ -260,7 +260,22 @@ impl<'a> Split for &'a mut Vectors {
         Vectors::len(self)
     }
     fn share(self) -> Self::Shared {
-        let SlicesMut { x, y, z } = self.slices_mut();
+        self.slices_mut().share()
+    }
+    unsafe fn chunk(shared: &Self::Shared, c: usize, size: usize) -> Self::Chunk {
+        // SAFETY: the caller's contract.
+        unsafe { SlicesMut::chunk(shared, c, size) }
+    }
+}
+
+impl<'a> Split for SlicesMut<'a> {
+    type Chunk = SlicesMut<'a>;
+    type Shared = [RawSlice<'a, f64>; 3];
+    fn len(&self) -> usize {
+        SlicesMut::len(self)
+    }
+    fn share(self) -> Self::Shared {
+        let SlicesMut { x, y, z } = self;
         [RawSlice::new(x), RawSlice::new(y), RawSlice::new(z)]
     }
     unsafe fn chunk([x, y, z]: &Self::Shared, c: usize, size: usize) -> Self::Chunk {
