@@ -10,7 +10,7 @@
 use sim_protocol::layout::{canonical_layout, enums, types, EnumTable, TypeLayout};
 use sim_protocol::{protocol_hash, SCHEMA_VERSION};
 
-const SPEC_PATH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../PROTOCOL.md");
+const SPEC_PATH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../PROTOCOL.md");
 const TYPE_HEADER: [&str; 5] = ["offset", "size", "field", "type", "unit / meaning / valid values"];
 const ENUM_HEADER: [&str; 3] = ["value", "name", "meaning"];
 const FIX: &str = "update PROTOCOL.md (or the code)";
