@@ -13,12 +13,18 @@
 //! let mut conn = Connection::connect("default", None, 7, Duration::from_secs(5))?;
 //! conn.join(Duration::from_millis(500), Policy::Evict)?;        // drive the server in lockstep
 //! for _ in 0..100 {
-//!     let snap = conn.next_snapshot(Duration::from_secs(2))?;    // snapshot k
-//!     let u = [0.0, 0.0, 0.5];                                   // your controller here
-//!     conn.send_input(snap.header.step, u)?;                     // drives step k → k+1
+//!     let snap = conn.next_snapshot_view(Duration::from_secs(2))?; // snapshot k, in place
+//!     let step = snap.header().step;
+//!     let u = [0.0, 0.0, 0.5 + snap.agents()[0].q[2]];             // your controller here
+//!     drop(snap);                                                  // hand the sample back
+//!     conn.send_input(step, u)?;                                   // drives step k → k+1
 //! }
 //! # Ok(()) }
 //! ```
+//!
+//! [`Connection::next_snapshot_view`] reads a snapshot in the server's shared memory without a
+//! copy (the view borrows the connection, so it is released before the next call);
+//! [`Connection::next_snapshot`] copies it out. `examples/controller.rs` is a whole controller.
 
 use sim_protocol::iceoryx2::port::client::Client as RrClient;
 use sim_protocol::iceoryx2::port::listener::Listener;
@@ -30,11 +36,13 @@ use sim_protocol::iceoryx2::port::publisher::PublisherCreateError;
 use sim_protocol::iceoryx2::port::subscriber::Subscriber;
 use sim_protocol::iceoryx2::port::subscriber::SubscriberCreateError;
 use sim_protocol::iceoryx2::prelude::*;
+use sim_protocol::iceoryx2::sample::Sample;
 use sim_protocol::iceoryx2::service::port_factory::client::ClientCreateError;
 use sim_protocol::{
     AckStatus, AgentState, CommandAck, CommandKind, ControlKind, ControlRequest, ControlResponse, Instance,
     OpenFailure, RunInfo, RunStatus, Side, SnapshotHeader, Summary, TargetCommand, WaitStrategy,
 };
+use std::marker::PhantomData;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 
@@ -107,6 +115,15 @@ pub enum ClientError {
     /// The server's run information describes a model this build cannot rebuild.
     #[error("the server's run information is not understood: {0}")]
     BadInfo(String),
+    /// An acknowledgement whose status this build does not know (a server of another
+    /// protocol, which the connection's compatibility check should have refused).
+    #[error("an acknowledgement of seq {seq} has the unknown status {status}")]
+    BadAck {
+        /// The command's sequence number.
+        seq: u64,
+        /// The status value.
+        status: u32,
+    },
     /// An iceoryx2 failure.
     #[error("iceoryx2: {0}")]
     Ipc(String),
@@ -146,8 +163,8 @@ fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ClientError {
     move |e| ClientError::Ipc(format!("{what}: {e:?}"))
 }
 
-/// One received snapshot, copied out of shared memory (the sample is returned at once, so a
-/// slow reader never holds the server's memory).
+/// One received snapshot, copied out of shared memory ([`Connection::next_snapshot`]; the sample
+/// is returned at once, so a slow reader never holds the server's memory).
 #[derive(Debug, Clone)]
 pub struct Snapshot {
     /// The header.
@@ -156,6 +173,93 @@ pub struct Snapshot {
     pub agents: Vec<AgentState>,
     /// CLOCK_MONOTONIC at receipt, in ns.
     pub received_ns: u64,
+}
+
+/// One received snapshot, read in place in the server's shared memory
+/// ([`Connection::next_snapshot_view`]): nothing is copied. It borrows the connection, so it is
+/// released (the sample handed back to the server) before the next receive, or any other call
+/// on the connection; a reader that keeps it long holds one of the server's samples
+/// (`--snapshot-buffer`).
+pub struct SnapshotView<'c> {
+    sample: Sample<ipc::Service, [AgentState], SnapshotHeader>,
+    received_ns: u64,
+    connection: PhantomData<&'c mut Connection>,
+}
+
+impl SnapshotView<'_> {
+    /// The header.
+    pub fn header(&self) -> &SnapshotHeader {
+        self.sample.user_header()
+    }
+
+    /// The agents, in the server's memory.
+    pub fn agents(&self) -> &[AgentState] {
+        self.sample.payload()
+    }
+
+    /// CLOCK_MONOTONIC at receipt, in ns.
+    pub fn received_ns(&self) -> u64 {
+        self.received_ns
+    }
+
+    /// Whether the server reached its `--until`.
+    pub fn finished(&self) -> bool {
+        self.header().flags & sim_protocol::FLAG_FINISHED != 0
+    }
+
+    /// The snapshot as a sim-core [`State`](sim_core::State), as [`Snapshot::to_state`].
+    pub fn to_state(&self) -> Result<sim_core::State, sim_core::StateError> {
+        state_of(self.header(), self.agents())
+    }
+
+    /// A copy that outlives the sample.
+    pub fn to_snapshot(&self) -> Snapshot {
+        Snapshot { header: *self.header(), agents: self.agents().to_vec(), received_ns: self.received_ns }
+    }
+}
+
+impl std::fmt::Debug for SnapshotView<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let h = self.header();
+        f.debug_struct("SnapshotView")
+            .field("epoch", &h.epoch)
+            .field("step", &h.step)
+            .field("agents", &self.agents().len())
+            .finish()
+    }
+}
+
+/// A command's acknowledgement, its status decoded (the wire's [`CommandAck`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ack {
+    /// The command's client.
+    pub client_id: u64,
+    /// The command's sequence number (of a `lost` notice: the first it covers).
+    pub seq: u64,
+    /// The command's `apply_at_step` (of a `lost` notice: the last seq it covers).
+    pub apply_at_step: u64,
+    /// The step it was applied at (when applied), else the server's step when refused.
+    pub step: u64,
+    /// The command's `send_ns`, echoed for latency measurement.
+    pub send_ns: u64,
+    /// What became of the command.
+    pub status: AckStatus,
+}
+
+impl Ack {
+    /// The wire's ack, decoded; a status this build does not know is refused.
+    pub fn decode(wire: &CommandAck) -> Result<Ack, ClientError> {
+        let status =
+            AckStatus::try_from(wire.status).map_err(|_| ClientError::BadAck { seq: wire.seq, status: wire.status })?;
+        let CommandAck { client_id, seq, apply_at_step, step, send_ns, .. } = *wire;
+        Ok(Ack { client_id, seq, apply_at_step, step, send_ns, status })
+    }
+
+    /// Whether it answers the command `seq`: its own ack, or a `lost` notice whose range
+    /// (`seq..=apply_at_step`) covers it.
+    pub fn answers(&self, seq: u64) -> bool {
+        self.seq == seq || (self.status == AckStatus::Lost && (self.seq..=self.apply_at_step).contains(&seq))
+    }
 }
 
 /// The snapshot ports of a connection (a control-only connection has none).
@@ -301,7 +405,7 @@ pub struct Connection {
     /// The lockstep deadline while joined.
     lockstep: Option<Duration>,
     /// Acks for this client received while looking for an eviction notice.
-    acks: Vec<CommandAck>,
+    acks: Vec<Ack>,
     /// The step at which the server evicted this client from lockstep.
     evicted_at: Option<u64>,
     /// How `next_snapshot` waits.
@@ -317,7 +421,7 @@ pub struct Connection {
     last_summary: Option<(u64, u64)>,
     /// Every client's acks, kept for [`Connection::take_observed_acks`] once
     /// [`Connection::observe_acks`] was called.
-    observed: Option<Vec<CommandAck>>,
+    observed: Option<Vec<Ack>>,
     /// Whether the server was reached through this host's `sim-gateway` (no server of the
     /// instance on this host at connect).
     via_gateway: bool,
@@ -594,24 +698,31 @@ impl Connection {
         Ok(resp)
     }
 
-    /// The newest snapshot, waiting up to `timeout` for one newer than the last returned.
+    /// The newest snapshot, waiting up to `timeout` for one newer than the last returned, copied
+    /// out of shared memory ([`Connection::next_snapshot_view`] reads it in place).
     pub fn next_snapshot(&mut self, timeout: Duration) -> Result<Snapshot, ClientError> {
+        self.next_snapshot_view(timeout).map(|view| view.to_snapshot())
+    }
+
+    /// The newest snapshot, waiting up to `timeout` for one newer than the last returned, read in
+    /// place: zero-copy, released when the view is dropped (before the next call on the
+    /// connection, which the borrow enforces).
+    pub fn next_snapshot_view(&mut self, timeout: Duration) -> Result<SnapshotView<'_>, ClientError> {
         let (start, mut turns) = (Instant::now(), 0u32);
         let mut looked = start;
         loop {
-            let mut newest: Option<Snapshot> = None;
+            let mut newest = None;
+            // Older samples are handed back as newer ones arrive.
             while let Some(sample) = self.snap()?.snapshots.receive().map_err(ipc("receive snapshot"))? {
-                newest = Some(Snapshot {
-                    header: *sample.user_header(),
-                    agents: sample.payload().to_vec(),
-                    received_ns: sim_protocol::monotonic_ns(),
-                });
+                newest = Some(sample);
                 if self.recording {
                     break; // in order: the oldest unread one
                 }
             }
-            if let Some(s) = newest {
-                let key = (s.header.epoch, s.header.step);
+            if let Some(sample) = newest {
+                let received_ns = sim_protocol::monotonic_ns();
+                let h = sample.user_header();
+                let key = (h.epoch, h.step);
                 if self.recording && self.last == Some(key) {
                     continue; // the history copy of one already read
                 }
@@ -622,7 +733,7 @@ impl Connection {
                         }
                     }
                     self.last = Some(key);
-                    return Ok(s);
+                    return Ok(SnapshotView { sample, received_ns, connection: PhantomData });
                 }
             }
             self.check_evicted()?;
@@ -770,7 +881,7 @@ impl Connection {
 
     /// Acknowledgements of this client's commands that have arrived (an eviction notice is kept
     /// apart: see [`ClientError::Evicted`]).
-    pub fn acks(&mut self) -> Result<Vec<CommandAck>, ClientError> {
+    pub fn acks(&mut self) -> Result<Vec<Ack>, ClientError> {
         self.poll_acks()?;
         Ok(std::mem::take(&mut self.acks))
     }
@@ -786,7 +897,7 @@ impl Connection {
     /// order the server sent them; nothing unless [`Connection::observe_acks`] was called. The
     /// server's ack queue holds 512 per subscriber: a caller that reads them once per snapshot
     /// keeps up.
-    pub fn take_observed_acks(&mut self, out: &mut Vec<CommandAck>) -> Result<(), ClientError> {
+    pub fn take_observed_acks(&mut self, out: &mut Vec<Ack>) -> Result<(), ClientError> {
         self.poll_acks()?;
         if let Some(seen) = self.observed.as_mut() {
             out.append(seen);
@@ -798,14 +909,14 @@ impl Connection {
     /// every ack into `self.observed` while observing).
     fn poll_acks(&mut self) -> Result<(), ClientError> {
         while let Some(sample) = self.ports.acks.receive().map_err(ipc("receive ack"))? {
-            let ack = *sample.payload();
+            let ack = Ack::decode(sample.payload())?;
             if let Some(seen) = self.observed.as_mut() {
                 seen.push(ack);
             }
             if ack.client_id != self.client_id || self.client_id == 0 {
                 continue;
             }
-            if ack.status == AckStatus::Evicted as u32 {
+            if ack.status == AckStatus::Evicted {
                 self.evicted_at = Some(ack.step);
             } else {
                 self.acks.push(ack);
@@ -828,23 +939,14 @@ impl Connection {
     }
 
     /// Waits for the ack of `seq`, keeping the others that arrive meanwhile in `seen`.
-    pub fn wait_ack(
-        &mut self,
-        seq: u64,
-        timeout: Duration,
-        seen: &mut Vec<CommandAck>,
-    ) -> Result<CommandAck, ClientError> {
+    pub fn wait_ack(&mut self, seq: u64, timeout: Duration, seen: &mut Vec<Ack>) -> Result<Ack, ClientError> {
         let start = Instant::now();
         loop {
             let fresh = self.acks()?;
             seen.extend(fresh);
-            // A `lost` notice covers the seqs `seq..=apply_at_step`.
-            let answers = |a: &CommandAck| {
-                a.seq == seq || (a.status == AckStatus::Lost as u32 && (a.seq..=a.apply_at_step).contains(&seq))
-            };
-            if let Some(i) = seen.iter().position(answers) {
+            if let Some(i) = seen.iter().position(|a| a.answers(seq)) {
                 // A notice answers every seq of its range: it stays for the others, until its last.
-                let covers_more = seen[i].status == AckStatus::Lost as u32 && seq < seen[i].apply_at_step;
+                let covers_more = seen[i].status == AckStatus::Lost && seq < seen[i].apply_at_step;
                 return Ok(if covers_more { seen[i] } else { seen.remove(i) });
             }
             if start.elapsed() > timeout {
@@ -921,35 +1023,35 @@ pub fn remove_prefix_files(prefix: &str) -> usize {
     removed
 }
 
-/// The status of an ack as an enum (unknown values as `None`).
-pub fn ack_status(ack: &CommandAck) -> Option<AckStatus> {
-    AckStatus::try_from(ack.status).ok()
-}
-
 impl Snapshot {
     /// The snapshot as a sim-core [`State`](sim_core::State), moving frame included, so the
     /// diagnostics of `sim-server run` can be computed from it. The data are taken raw (as the
     /// server integrated them, off the sphere included); a snapshot with no agents or a
     /// non-finite value is refused.
     pub fn to_state(&self) -> Result<sim_core::State, sim_core::StateError> {
-        let v = |a: [f64; 3]| sim_core::Vec3::new(a[0], a[1], a[2]);
-        let h = &self.header;
-        let f = h.frame;
-        let parts = sim_core::StateParts {
-            target: sim_core::Body { q: v(h.target_q), p: v(h.target_p) },
-            q: self.agents.iter().map(|a| v(a.q)).collect(),
-            p: self.agents.iter().map(|a| v(a.p)).collect(),
-            frame: [v([f[0], f[1], f[2]]), v([f[3], f[4], f[5]]), v([f[6], f[7], f[8]])],
-            dissipated: h.dissipated,
-            anchor: v(h.anchor),
-        };
-        sim_core::State::from_parts(parts, sim_core::InitialMode::Raw)
+        state_of(&self.header, &self.agents)
     }
 
     /// Whether the server reached its `--until`.
     pub fn finished(&self) -> bool {
         self.header.flags & sim_protocol::FLAG_FINISHED != 0
     }
+}
+
+/// A snapshot's header and agents as a sim-core [`State`](sim_core::State) (see
+/// [`Snapshot::to_state`]).
+fn state_of(h: &SnapshotHeader, agents: &[AgentState]) -> Result<sim_core::State, sim_core::StateError> {
+    let v = |a: [f64; 3]| sim_core::Vec3::new(a[0], a[1], a[2]);
+    let f = h.frame;
+    let parts = sim_core::StateParts {
+        target: sim_core::Body { q: v(h.target_q), p: v(h.target_p) },
+        q: agents.iter().map(|a| v(a.q)).collect(),
+        p: agents.iter().map(|a| v(a.p)).collect(),
+        frame: [v([f[0], f[1], f[2]]), v([f[3], f[4], f[5]]), v([f[6], f[7], f[8]])],
+        dissipated: h.dissipated,
+        anchor: v(h.anchor),
+    };
+    sim_core::State::from_parts(parts, sim_core::InitialMode::Raw)
 }
 
 /// The server's model, rebuilt exactly from its run information (for diagnostics and the

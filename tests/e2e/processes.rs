@@ -276,6 +276,25 @@ fn a_killed_lockstep_participant_is_removed_before_its_deadline_and_journaled() 
     assert!(!journal.contains("evicted lockstep client 1"), "removed as dead, not evicted: {journal}");
 }
 
+/// The client library's example (`clients/examples/controller.rs`) drives a lockstep server
+/// through 1000 steps reading each snapshot in place, and every input is applied.
+#[test]
+fn the_controller_example_drives_a_lockstep_server() {
+    let mut g = Group::new("example");
+    let server =
+        g.server("server", &["--scenario", "paper-complete", "--pace", "lockstep", "--target-control", "external"]);
+    let prefix = g.prefix.clone();
+    g.children.push(ChildGuard::spawn(&g.dir, "controller", "examples/controller", &["p", &prefix]));
+    let example = g.children.len() - 1;
+    g.wait_ok(example);
+    let stderr = g.read("controller.stderr");
+    assert!(!stderr.contains("refused"), "every input is applied: {stderr}");
+    // Snapshots 0..=999 read and answered; the last answer may reach the server after the
+    // controller left lockstep, and a lockstep run without participants holds.
+    wait_status(&g, "the server at step 999", |s| s.status.step >= 999);
+    g.shutdown(server);
+}
+
 #[test]
 fn sim_latency_reports_percentiles_as_json() {
     let mut g = Group::new("latency");

@@ -1,5 +1,5 @@
 use sim_client::sim_protocol::{self, AckStatus, ControlKind, ControlRequest, ControlResponse};
-use sim_client::{ack_status, ClientError, Connection};
+use sim_client::{Ack, ClientError, Connection};
 use sim_core::{scenario, Scenario, Vec3, World};
 use spheretrack_tests::{bin, prefix_files, remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
 use std::process::Command;
@@ -127,12 +127,12 @@ fn commands_apply_exactly_at_their_step_and_late_ones_are_refused() {
     let mut seen = Vec::new();
     let a1 = conn.wait_ack(s1, WATCHDOG, &mut seen).unwrap();
     let a2 = conn.wait_ack(s2, WATCHDOG, &mut seen).unwrap();
-    assert_eq!((ack_status(&a1), a1.step), (Some(AckStatus::Applied), 10));
-    assert_eq!((ack_status(&a2), a2.step), (Some(AckStatus::Applied), 20));
+    assert_eq!((a1.status, a1.step), (AckStatus::Applied, 10));
+    assert_eq!((a2.status, a2.step), (AckStatus::Applied, 20));
 
     let late = conn.send_input(29, u1).unwrap();
     let a = conn.wait_ack(late, WATCHDOG, &mut seen).unwrap();
-    assert_eq!((ack_status(&a), a.step), (Some(AckStatus::Late), 30), "a command for a step that ran is refused");
+    assert_eq!((a.status, a.step), (AckStatus::Late, 30), "a command for a step that ran is refused");
 
     let mut world = headless("paper-complete-exact", &["target_law=external"]);
     world.step_n(10);
@@ -284,7 +284,7 @@ fn bad_commands_leave_the_state_hash_sequence_of_a_clean_run() {
             ];
             for (seq, want) in bad {
                 let a = conn.wait_ack(seq, WATCHDOG, &mut seen).unwrap();
-                assert_eq!(ack_status(&a), Some(want), "seq {seq}");
+                assert_eq!(a.status, want, "seq {seq}");
                 refusals.push(want);
             }
             let mut stranger = Connection::connect(INSTANCE, Some(&served.prefix), 0, WATCHDOG).unwrap();
@@ -296,11 +296,11 @@ fn bad_commands_leave_the_state_hash_sequence_of_a_clean_run() {
         conn.simple(ControlKind::RunUntil, 50).unwrap();
         paused_at(&mut conn, 50);
         for seq in good {
-            assert_eq!(ack_status(&conn.wait_ack(seq, WATCHDOG, &mut seen).unwrap()), Some(AckStatus::Applied));
+            assert_eq!(conn.wait_ack(seq, WATCHDOG, &mut seen).unwrap().status, AckStatus::Applied);
         }
         if dirty {
             let late = conn.send_input(3, [0.1, 0.0, 0.0]).unwrap();
-            assert_eq!(ack_status(&conn.wait_ack(late, WATCHDOG, &mut seen).unwrap()), Some(AckStatus::Late));
+            assert_eq!(conn.wait_ack(late, WATCHDOG, &mut seen).unwrap().status, AckStatus::Late);
         }
         conn.simple(ControlKind::Shutdown, 0).unwrap();
         drop(conn);
@@ -458,7 +458,7 @@ fn a_command_sent_before_a_reset_is_taken_in_before_it() {
     assert!(resume.join().expect("the resumer").success());
     assert_eq!(r.ok, 1, "{}", r.message());
     let ack = conn.wait_ack(seq, Duration::from_secs(10), &mut Vec::new()).expect("the command's ack");
-    assert_eq!(ack_status(&ack), Some(AckStatus::Superseded), "the reset came after the command: {ack:?}");
+    assert_eq!(ack.status, AckStatus::Superseded, "the reset came after the command: {ack:?}");
     conn.simple(ControlKind::Shutdown, 0).unwrap();
     drop((conn, ctl));
     served.stopped();
@@ -492,7 +492,7 @@ fn under_a_flood_no_command_disappears_unknown() {
     paused_at(&mut conn, 5);
     const N: u64 = 20_000;
     const STOPPED: u64 = 1_000;
-    let mut answers: Vec<sim_protocol::CommandAck> = Vec::new();
+    let mut answers: Vec<Ack> = Vec::new();
     // First a burst the server cannot see as it comes (stopped): at most the newest 256 reach it.
     served.server.signal(SIGSTOP);
     served.server.wait_state('T', WATCHDOG);
@@ -503,7 +503,7 @@ fn under_a_flood_no_command_disappears_unknown() {
     let mut seen = Vec::new();
     let first = conn.wait_ack(1, Duration::from_secs(20), &mut seen).expect("an answer for seq 1");
     let second = conn.wait_ack(2, Duration::from_secs(20), &mut seen).expect("an answer for seq 2");
-    assert_eq!(ack_status(&first), Some(AckStatus::Lost), "{first:?}");
+    assert_eq!(first.status, AckStatus::Lost, "{first:?}");
     assert_eq!(second, first, "one notice answers every seq of its range");
     assert!(first.apply_at_step >= STOPPED - 256, "at most 256 of the burst were buffered: {first:?}");
     answers.append(&mut seen);
@@ -521,9 +521,9 @@ fn under_a_flood_no_command_disappears_unknown() {
     let mut times = vec![0u32; N as usize + 2];
     let mut lost = 0;
     for a in answers.iter().chain([&last]) {
-        match ack_status(a) {
-            Some(AckStatus::Late) => times[a.seq as usize] += 1,
-            Some(AckStatus::Lost) => {
+        match a.status {
+            AckStatus::Late => times[a.seq as usize] += 1,
+            AckStatus::Lost => {
                 for s in a.seq..=a.apply_at_step {
                     times[s as usize] += 1;
                     lost += 1;

@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use sim_client::sim_protocol::{self, outln, AckStatus};
-use sim_client::{ack_status, lost, ConnectArgs, LockstepArgs};
+use sim_client::{lost, ConnectArgs, LockstepArgs};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -133,19 +133,19 @@ fn run() -> Result<ExitCode> {
     // The last step an input was sent for (in this epoch).
     let mut sent_through: Option<u64> = None;
     loop {
-        let snap = match conn.next_snapshot(cli.connect.timeout()) {
-            Ok(snap) => snap,
+        // Read in place: the controller needs the header only.
+        let (h, finished) = match conn.next_snapshot_view(cli.connect.timeout()) {
+            Ok(snap) => (*snap.header(), snap.finished()),
             // `--exit-at-until`: the server left after the last step this controller read.
             Err(sim_client::ClientError::Finished { .. }) => break,
             Err(e) => return Err(lost(e).into()),
         };
-        let h = snap.header;
         if epoch.is_some_and(|e| e != h.epoch) {
             outln!("sim-drive: the server was reset or restored; driving on from step {} (epoch {})", h.step, h.epoch)?;
             sent_through = None;
         }
         epoch = Some(h.epoch);
-        if snap.finished() || cli.until.is_some_and(|t| h.t >= t) {
+        if finished || cli.until.is_some_and(|t| h.t >= t) {
             break;
         }
         // t = step·dt exactly as the server computes it, so every input is that of B = 0.
@@ -156,15 +156,15 @@ fn run() -> Result<ExitCode> {
         }
         sent_through = Some(h.step + cli.ahead);
         for ack in conn.acks().map_err(lost)? {
-            if ack_status(&ack) == Some(AckStatus::UnknownClient) {
+            if ack.status == AckStatus::UnknownClient {
                 bail!(
                     "the server no longer knows client {}: it was restarted after this client registered; start sim-drive again",
                     conn.client_id()
                 );
             }
-            if ack_status(&ack) != Some(AckStatus::Applied) {
+            if ack.status != AckStatus::Applied {
                 refused += 1;
-                last_refusal = ack_status(&ack);
+                last_refusal = Some(ack.status);
             }
         }
     }

@@ -73,21 +73,24 @@ fn run() -> Result<ExitCode> {
     let mut previous: Option<u64> = None;
     let mut started: Option<Instant> = None;
     for i in 0..warmup + cli.steps {
-        let snap = conn.next_snapshot(timeout).context("waiting for a snapshot")?;
-        if snap.finished() {
-            bail!("the server reached its --until after {i} steps; give it more steps than --steps + {warmup}");
-        }
-        let h = snap.header;
+        // Read in place (zero-copy), and released before the reply.
+        let (h, received_ns) = {
+            let snap = conn.next_snapshot_view(timeout).context("waiting for a snapshot")?;
+            if snap.finished() {
+                bail!("the server reached its --until after {i} steps; give it more steps than --steps + {warmup}");
+            }
+            (*snap.header(), snap.received_ns())
+        };
         if i == warmup {
             started = Some(Instant::now());
         }
         if i >= warmup {
-            snapshot.saturating_record(snap.received_ns.saturating_sub(h.publish_ns).max(1));
+            snapshot.saturating_record(received_ns.saturating_sub(h.publish_ns).max(1));
             if let Some(p) = previous {
-                round_trip.saturating_record(snap.received_ns.saturating_sub(p).max(1));
+                round_trip.saturating_record(received_ns.saturating_sub(p).max(1));
             }
         }
-        previous = Some(snap.received_ns);
+        previous = Some(received_ns);
         let seq = if external {
             conn.send_input(h.step, [a * h.t.cos(), a * h.t.sin(), a])?
         } else {
@@ -96,7 +99,7 @@ fn run() -> Result<ExitCode> {
         // Spin for the ack: its latency is the point of the measurement.
         let start = Instant::now();
         let got = loop {
-            if let Some(k) = seen.iter().position(|x: &sim_protocol::CommandAck| x.seq == seq) {
+            if let Some(k) = seen.iter().position(|x: &sim_client::Ack| x.answers(seq)) {
                 break seen.swap_remove(k);
             }
             seen.extend(conn.acks()?);

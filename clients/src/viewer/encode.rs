@@ -2,6 +2,7 @@
 //! first frame, a frame allocates nothing but the scene's few strings.
 
 use super::{stride, POINT_FIELDS, POINT_STRIDE, TRAIL};
+use crate::Ack;
 use crate::Snapshot;
 use foxglove::messages::{
     line_primitive, log, packed_element_field, Color, KeyValuePair, LinePrimitive, Log, PackedElementField, Point3,
@@ -10,7 +11,7 @@ use foxglove::messages::{
 use foxglove::Encode;
 use sim_core::records::Exact;
 use sim_core::{Metrics, Prediction};
-use sim_protocol::{AckStatus, CommandAck, LastApplied};
+use sim_protocol::{AckStatus, LastApplied};
 use std::collections::VecDeque;
 use std::fmt::Write as _;
 
@@ -251,20 +252,19 @@ impl Encoder {
     }
 
     /// `/acks`: a log message for `ack` (a refusal with its reason), into `buf`.
-    pub fn ack(&mut self, ack: &CommandAck, ns: u64, buf: &mut Vec<u8>) {
+    pub fn ack(&mut self, ack: &Ack, ns: u64, buf: &mut Vec<u8>) {
         let mut msg = std::mem::take(&mut self.log.message);
         msg.clear();
-        let status = AckStatus::try_from(ack.status).ok();
-        let level = match status {
-            Some(AckStatus::Applied) => log::Level::Info,
-            Some(AckStatus::Lost) | None => log::Level::Error,
-            Some(_) => log::Level::Warning,
+        let level = match ack.status {
+            AckStatus::Applied => log::Level::Info,
+            AckStatus::Lost => log::Level::Error,
+            _ => log::Level::Warning,
         };
-        match status {
-            Some(AckStatus::Applied) => {
+        match ack.status {
+            AckStatus::Applied => {
                 let _ = write!(msg, "client {} seq {}: applied at step {}", ack.client_id, ack.seq, ack.step);
             }
-            Some(AckStatus::Lost) => {
+            AckStatus::Lost => {
                 let _ = write!(
                     msg,
                     "client {} seqs {}..={}: lost: {}",
@@ -274,7 +274,7 @@ impl Encoder {
                     AckStatus::Lost.reason()
                 );
             }
-            Some(AckStatus::Evicted) => {
+            AckStatus::Evicted => {
                 let _ = write!(
                     msg,
                     "client {}: evicted at step {}: {}",
@@ -283,7 +283,7 @@ impl Encoder {
                     AckStatus::Evicted.reason()
                 );
             }
-            Some(s) => {
+            s => {
                 let _ = write!(
                     msg,
                     "client {} seq {} for step {}: refused at step {}: {} ({})",
@@ -294,9 +294,6 @@ impl Encoder {
                     s.name(),
                     s.reason()
                 );
-            }
-            None => {
-                let _ = write!(msg, "client {} seq {}: unknown ack status {}", ack.client_id, ack.seq, ack.status);
             }
         }
         self.log.message = msg;
@@ -434,14 +431,7 @@ mod tests {
     fn a_refusal_names_its_reason() {
         let mut enc = Encoder::new();
         let mut buf = Vec::new();
-        let ack = CommandAck {
-            client_id: 3,
-            seq: 9,
-            apply_at_step: 5,
-            step: 6,
-            status: AckStatus::AboveBound as u32,
-            ..Default::default()
-        };
+        let ack = Ack { client_id: 3, seq: 9, apply_at_step: 5, step: 6, send_ns: 0, status: AckStatus::AboveBound };
         enc.ack(&ack, 1, &mut buf);
         let log = Log::decode(&buf[..]).unwrap();
         assert_eq!(log.level, log::Level::Warning as i32);

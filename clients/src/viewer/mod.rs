@@ -182,7 +182,7 @@ pub fn parse_address(addr: &str) -> Result<(String, u16), ViewerError> {
 #[cfg(not(feature = "foxglove"))]
 mod stub {
     use super::{LiveFrames, RecordFrames, ViewerError, ViewerReport};
-    use sim_protocol::{CommandAck, RunInfo};
+    use sim_protocol::RunInfo;
 
     /// The viewer of a build without the `foxglove` feature: it cannot be made.
     #[derive(Debug)]
@@ -211,7 +211,7 @@ mod stub {
             &mut self,
             _snap: &crate::Snapshot,
             _m: &sim_core::Metrics,
-            _acks: &[CommandAck],
+            _acks: &[crate::Ack],
         ) -> Result<(), ViewerError> {
             match self.never {}
         }

@@ -3,14 +3,14 @@
 
 use super::encode::Encoder;
 use super::{stride, LiveFrames, RecordFrames, ViewerError, ViewerReport, METRICS_SCHEMA, POINT_STRIDE};
-use crate::Snapshot;
+use crate::{Ack, Snapshot};
 use foxglove::messages::{Log, PointCloud, SceneUpdate};
 use foxglove::{
     Context, Encode, McapCompression, McapWriteOptions, McapWriterHandle, PartialMetadata, RawChannel, Schema,
     WebSocketServerHandle,
 };
 use sim_core::Metrics;
-use sim_protocol::{CommandAck, CooperationKind, LawKind, ModelKind, RunInfo, SnapshotHeader, TargetLawKind};
+use sim_protocol::{CooperationKind, LawKind, ModelKind, RunInfo, SnapshotHeader, TargetLawKind};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -253,7 +253,7 @@ impl Viewer {
     /// Takes in one snapshot read from the server, its metrics and the acks that arrived with
     /// it: `/metrics`, `/commands` and `/acks` for every output, a frame (`/scene`, `/agents`)
     /// for each output whose turn it is.
-    pub fn observe(&mut self, snap: &Snapshot, m: &Metrics, acks: &[CommandAck]) -> Result<(), ViewerError> {
+    pub fn observe(&mut self, snap: &Snapshot, m: &Metrics, acks: &[Ack]) -> Result<(), ViewerError> {
         let start = Instant::now();
         let h = &snap.header;
         let (ns, new_epoch) = self.clock.at(h);
