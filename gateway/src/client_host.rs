@@ -5,7 +5,7 @@
 
 use crate::history::History;
 use crate::relay::{self, ClientRelay};
-use crate::{Busy, Timing};
+use crate::role::{Busy, Timing};
 use anyhow::Result;
 use sim_protocol::iceoryx2::active_request::ActiveRequest;
 use sim_protocol::iceoryx2::port::notifier::Notifier;

@@ -1,7 +1,7 @@
-//! The embedded iceoryx2 link over a Zenoh carrier, restricted to one instance's services.
+//! The embedded iceoryx2 link over a Zenoh carrier, restricted to one instance's services
+//! ([`Stream`] says which), and the Zenoh configuration it opens with.
 
-use crate::Stream;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
 use iceoryx2_link::Link;
 use iceoryx2_link_tunnel::Tunnel;
@@ -10,6 +10,16 @@ use sim_protocol::iceoryx2::identifiers::UniqueNodeId;
 use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::service::messaging_pattern::MessagingPattern;
 use sim_protocol::Instance;
+use std::path::Path;
+
+/// What the link carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Stream {
+    /// Every service of the instance.
+    Full,
+    /// Every service but the full `snapshot`.
+    Light,
+}
 
 /// The link of one gateway.
 pub(crate) type GatewayLink = Link<ipc::Service, Tunnel<ZenohCarrier>>;
@@ -68,6 +78,53 @@ fn carried(prefix: &str, name: &ServiceName, stream: Stream) -> bool {
     }
 }
 
+/// The Zenoh configuration of `--zenoh-config FILE`, its `listen` and `connect` endpoints
+/// replaced by those of `--listen` and `--connect` when given.
+pub(crate) fn zenoh_config(file: &Path, listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
+    // Zenoh's own message for a missing file names a path inside its sources, not the user's.
+    if !file.is_file() {
+        anyhow::bail!(
+            "--zenoh-config {}: no such file (from {}); the examples are gateway/zenoh-listen.json5 and gateway/zenoh-connect.json5",
+            file.display(),
+            std::env::current_dir().map_or_else(|_| "this directory".to_string(), |d| d.display().to_string())
+        );
+    }
+    let mut zenoh = zenoh::Config::from_file(file)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("--zenoh-config {}", file.display()))?;
+    for (key, flag, endpoints) in [("listen", "--listen", listen), ("connect", "--connect", connect)] {
+        if !endpoints.is_empty() {
+            let list = serde_json::to_string(endpoints).context("endpoints as JSON")?;
+            zenoh
+                .insert_json5(&format!("{key}/endpoints"), &list)
+                .map_err(|e| anyhow::anyhow!("{flag} {}: {e}", endpoints.join(" ")))?;
+        }
+    }
+    Ok(zenoh)
+}
+
+/// How this gateway names the gateway of the other host in its log and its refusals: by the
+/// endpoints it connects to, when the config names any (with scouting it knows no address).
+pub(crate) fn far_side(zenoh: &zenoh::Config) -> String {
+    fn strings(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Array(a) => a.iter().for_each(|v| strings(v, out)),
+            // Zenoh's mode-dependent form, `{ peer: [...], router: [...] }`.
+            serde_json::Value::Object(m) => m.values().for_each(|v| strings(v, out)),
+            _ => {}
+        }
+    }
+    let mut endpoints = Vec::new();
+    if let Some(v) = zenoh.get_json("connect/endpoints").ok().and_then(|j| serde_json::from_str(&j).ok()) {
+        strings(&v, &mut endpoints);
+    }
+    match endpoints.is_empty() {
+        true => "the sim-gateway on the server's host".to_string(),
+        false => format!("the sim-gateway on the server's host ({})", endpoints.join(", ")),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -117,5 +174,13 @@ mod tests {
         assert!(!carried_leaf("spheretrack/a/snapshot", Stream::Light));
         assert!(carried_leaf("spheretrack/a/summary", Stream::Light));
         assert!(carried_leaf("spheretrack/a/snapshot-thin", Stream::Light));
+    }
+
+    #[test]
+    fn the_far_gateway_is_named_by_the_endpoints_this_one_connects_to() {
+        let mut config = zenoh::Config::from_json5("{ mode: \"peer\", connect: { endpoints: [] } }").expect("config");
+        assert_eq!(far_side(&config), "the sim-gateway on the server's host");
+        config.insert_json5("connect/endpoints", "[\"tcp/127.0.0.1:7447\"]").expect("--connect");
+        assert_eq!(far_side(&config), "the sim-gateway on the server's host (tcp/127.0.0.1:7447)");
     }
 }

@@ -5,10 +5,26 @@
 //! a thousand identical lines a minute; a user needs to read it once, with how often and what to
 //! do about it.
 
-use sim_protocol::iceoryx2::prelude::LogLevel;
+use sim_protocol::iceoryx2::prelude::{set_log_level_from_env_or, set_logger, LogLevel};
 use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
+
+/// Logs to stderr through `tracing`, filtered by `RUST_LOG` (Zenoh's own chatter at warn), and
+/// iceoryx2's log (the link's) through [`LINK_LOG`].
+pub(crate) fn init() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_env_filter(filter)
+        .try_init();
+    // iceoryx2 (the link) logs through tracing too, its repeats counted instead of printed
+    // again; its warnings and errors are worth seeing. Set before anything of iceoryx2 logs.
+    let _ = set_logger(&LINK_LOG);
+    set_log_level_from_env_or(LogLevel::Warn);
+}
 
 /// How long a message is kept quiet after it was printed.
 const WINDOW: Duration = Duration::from_secs(10);

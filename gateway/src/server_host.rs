@@ -3,7 +3,7 @@
 //! request's tag, on `control-relay/responses`.
 
 use crate::relay::{self, ServerRelay};
-use crate::{Busy, Timing};
+use crate::role::{Busy, Timing};
 use anyhow::Result;
 use sim_protocol::iceoryx2::pending_response::PendingResponse;
 use sim_protocol::iceoryx2::port::client::Client;
