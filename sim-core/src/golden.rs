@@ -241,8 +241,7 @@ impl Entry {
     }
 
     /// [`Entry::run`] as the part `peers` stands for of a run split across processes
-    /// ([`World::part`](crate::World::part)): the whole run's hashes, on every part. A model
-    /// that does not split is refused ([`crate::WorldError::NotSplittable`], on every part alike).
+    /// ([`World::part`](crate::World::part)): the whole run's hashes, on every part.
     pub fn run_part(&self, on: RunOn, peers: std::sync::Arc<dyn crate::Peers>) -> Result<Vec<u64>, GoldenError> {
         self.run_with(on, Some(peers))
     }

@@ -212,5 +212,5 @@ fn request(conn: &mut Connection, request: &Request) -> Result<ControlResponse, 
 }
 
 fn main() -> ExitCode {
-    sim_client::exit_with("sim-ctl", run())
+    sim_tools::exit_with("sim-ctl", run())
 }

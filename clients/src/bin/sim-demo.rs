@@ -335,5 +335,5 @@ fn main() -> ExitCode {
         eprintln!("sim-demo: interrupted");
         return ExitCode::from(128 + *signal as u8);
     }
-    sim_client::exit_with("sim-demo", result)
+    sim_tools::exit_with("sim-demo", result)
 }

@@ -2,8 +2,9 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
+use sim_client::lost;
 use sim_client::sim_protocol::{self, outln, AckStatus};
-use sim_client::{lost, ConnectArgs, LockstepArgs};
+use sim_tools::{ConnectArgs, LockstepArgs};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -177,5 +178,5 @@ fn run() -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    sim_client::exit_with("sim-drive", run())
+    sim_tools::exit_with("sim-drive", run())
 }

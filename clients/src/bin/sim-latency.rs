@@ -5,7 +5,8 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use hdrhistogram::Histogram;
 use sim_client::sim_protocol::{self, monotonic_ns, outln};
-use sim_client::{ConnectArgs, Policy};
+use sim_client::Policy;
+use sim_tools::ConnectArgs;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -140,5 +141,5 @@ fn run() -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    sim_client::exit_with("sim-latency", run())
+    sim_tools::exit_with("sim-latency", run())
 }

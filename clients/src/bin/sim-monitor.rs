@@ -3,9 +3,10 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use sim_client::viewer::{parse_address, LiveFrames, RecordFrames, Viewer};
-use sim_client::{lost, model_spec, ConnectArgs, LockstepArgs};
+use sim_client::{lost, model_spec};
 use sim_core::{fit_decay_rate, records, Metrics, Prediction};
+use sim_tools::viewer::{parse_address, LiveFrames, RecordFrames, Viewer};
+use sim_tools::{ConnectArgs, LockstepArgs};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -50,7 +51,7 @@ struct Cli {
     #[arg(long, default_value = "40,150", value_name = "T0,T1")]
     fit_window: String,
     /// Print a live line every this many seconds of wall time.
-    #[arg(long, default_value_t = 1.0, value_name = "SECONDS", value_parser = sim_client::seconds)]
+    #[arg(long, default_value_t = 1.0, value_name = "SECONDS", value_parser = sim_tools::seconds)]
     print_every: f64,
     /// Stop after this simulated time (default: when the server reaches its --until).
     #[arg(long, value_name = "T")]
@@ -425,5 +426,5 @@ fn live_line(samples: &[(f64, f64)], (t0, t1): (f64, f64), s: Seen, theory: Theo
 }
 
 fn main() -> ExitCode {
-    sim_client::exit_with("sim-monitor", run())
+    sim_tools::exit_with("sim-monitor", run())
 }

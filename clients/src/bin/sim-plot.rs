@@ -473,7 +473,7 @@ fn tracks_of_csv(states: &Path) -> Result<(Track, Vec<Track>)> {
 #[cfg(feature = "foxglove")]
 fn tracks_of_mcap(path: &Path) -> Result<(Track, Vec<Track>)> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let frames = sim_client::viewer::read::frames(&bytes).with_context(|| format!("{}", path.display()))?;
+    let frames = sim_tools::viewer::read::frames(&bytes).with_context(|| format!("{}", path.display()))?;
     if frames.windows(2).any(|w| w[1].epoch != w[0].epoch) {
         bail!("{}: the server was reset or restored during the recording; its epochs overlap in time", path.display());
     }
@@ -496,7 +496,7 @@ fn tracks_of_mcap(path: &Path) -> Result<(Track, Vec<Track>)> {
 
 #[cfg(not(feature = "foxglove"))]
 fn tracks_of_mcap(_path: &Path) -> Result<(Track, Vec<Track>)> {
-    Err(sim_client::viewer::ViewerError::NotBuilt("sim-plot").into())
+    Err(sim_tools::viewer::ViewerError::NotBuilt("sim-plot").into())
 }
 
 fn sphere(states: Option<&Path>, mcap: Option<&Path>, times: &str, trail: f64, out: &Path) -> Result<()> {
@@ -534,7 +534,7 @@ fn run() -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    sim_client::exit_with("sim-plot", run())
+    sim_tools::exit_with("sim-plot", run())
 }
 
 #[cfg(test)]

@@ -2,13 +2,13 @@
 //! first frame, a frame allocates nothing but the scene's few strings.
 
 use super::{stride, POINT_FIELDS, POINT_STRIDE, TRAIL};
-use crate::Ack;
-use crate::Snapshot;
 use foxglove::messages::{
     line_primitive, log, packed_element_field, Color, KeyValuePair, LinePrimitive, Log, PackedElementField, Point3,
     PointCloud, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use foxglove::Encode;
+use sim_client::Ack;
+use sim_client::Snapshot;
 use sim_core::records::Exact;
 use sim_core::{Metrics, Prediction};
 use sim_protocol::{AckStatus, LastApplied};

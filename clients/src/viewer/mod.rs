@@ -209,9 +209,9 @@ mod stub {
         /// Never called (no viewer exists).
         pub fn observe(
             &mut self,
-            _snap: &crate::Snapshot,
+            _snap: &sim_client::Snapshot,
             _m: &sim_core::Metrics,
-            _acks: &[crate::Ack],
+            _acks: &[sim_client::Ack],
         ) -> Result<(), ViewerError> {
             match self.never {}
         }

@@ -223,8 +223,8 @@ pub fn frames(bytes: &[u8]) -> Result<Vec<Frame>, ReadError> {
 mod tests {
     use super::*;
     use crate::viewer::{RecordFrames, Viewer};
-    use crate::Snapshot;
     use proptest::prelude::*;
+    use sim_client::Snapshot;
     use sim_protocol::{AgentState, RunInfo, SnapshotHeader};
 
     /// A small recording of `steps` snapshots of `n` agents, written by the viewer.
@@ -236,7 +236,7 @@ mod tests {
         info.scenario[..4].copy_from_slice(b"test");
         let mut viewer = Viewer::new("test", &info).unwrap();
         viewer.record(&path, frames).unwrap();
-        let spec = crate::model_spec(&info).unwrap();
+        let spec = sim_client::model_spec(&info).unwrap();
         let mut snaps = Vec::new();
         for step in 0..steps {
             let t = step as f64 * 0.01;

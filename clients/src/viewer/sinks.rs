@@ -3,12 +3,12 @@
 
 use super::encode::Encoder;
 use super::{stride, LiveFrames, RecordFrames, ViewerError, ViewerReport, METRICS_SCHEMA, POINT_STRIDE};
-use crate::{Ack, Snapshot};
 use foxglove::messages::{Log, PointCloud, SceneUpdate};
 use foxglove::{
     Context, Encode, McapCompression, McapWriteOptions, McapWriterHandle, PartialMetadata, RawChannel, Schema,
     WebSocketServerHandle,
 };
+use sim_client::{Ack, Snapshot};
 use sim_core::Metrics;
 use sim_protocol::{CooperationKind, LawKind, ModelKind, RunInfo, SnapshotHeader, TargetLawKind};
 use std::collections::BTreeMap;
@@ -125,7 +125,7 @@ impl Viewer {
     /// A viewer of the run `info` for `program` (its name goes into the recording), with no
     /// output yet: add them with [`Viewer::record`] and [`Viewer::serve`].
     pub fn new(program: &'static str, info: &RunInfo) -> Result<Self, ViewerError> {
-        let spec = crate::model_spec(info).map_err(|e| ViewerError::Invalid(e.to_string()))?;
+        let spec = sim_client::model_spec(info).map_err(|e| ViewerError::Invalid(e.to_string()))?;
         Ok(Viewer {
             program,
             info: *info,

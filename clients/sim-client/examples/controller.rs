@@ -5,7 +5,7 @@
 //!
 //!     target/release/sim-server serve --scenario paper-complete --pace lockstep --target-control external
 //!
-//! then run this (`cargo run --release -p spheretrack-clients --example controller [INSTANCE
+//! then run this (`cargo run --release -p sim-client --example controller [INSTANCE
 //! [PREFIX]]`).
 
 use sim_client::sim_protocol::AckStatus;
