@@ -10,6 +10,7 @@
 //!
 //! Prints round-trip percentiles (µs), steps per second and wall times; `--quick` does 500
 //! round trips and skips the demo.
+#![allow(clippy::print_stdout, reason = "a benchmark prints its figures")]
 
 use hdrhistogram::Histogram;
 use sim_client::sim_protocol::iceoryx2::prelude::*;

@@ -397,6 +397,19 @@ mod tests {
         assert_eq!((w.state().clone(), w.step_index(), w.held_input()), before);
     }
 
+    /// The step carries the next step's position sum; a state changed behind the integrator's
+    /// back (without `Rk4::forget`) is caught in debug builds instead of giving wrong physics.
+    #[test]
+    #[cfg(debug_assertions)]
+    #[should_panic(expected = "changed without Rk4::forget")]
+    fn a_state_changed_without_forget_is_caught() {
+        let mut w = world();
+        w.step();
+        let q = w.state.q.get(0);
+        w.state.q.set(0, q * 1.5);
+        w.step();
+    }
+
     #[test]
     fn restore_accepts_a_valid_state() {
         let mut w = world();

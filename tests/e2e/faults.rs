@@ -195,7 +195,7 @@ fn a_participant_stopped_past_its_deadline_learns_it_was_evicted() {
 fn a_short_soak_of_every_fault_keeps_every_promise() {
     // The long soak is `cargo bench -p spheretrack-tests --bench soak -- --seconds 60`.
     let report = crate::soak::run("soak", 20.0, 0x5eed);
-    println!("soak: {report}");
+    eprintln!("soak: {report}"); // shown with --nocapture, or when the test fails
     for kind in ["stop-cont", "kill-client", "kill-server", "bad-commands", "bad-requests"] {
         assert!(report.faults.get(kind).is_some_and(|n| *n > 0), "no {kind} in {report}");
     }

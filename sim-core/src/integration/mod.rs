@@ -51,6 +51,9 @@ pub(crate) struct Rk4 {
     /// On a part of a split run that holds the whole state: the chunks it integrates and the
     /// exchange of every part's agents after each stage pass.
     replicas: Option<Replicas>,
+    /// Per-chunk partials for checking a carried position sum (debug builds only).
+    #[cfg(debug_assertions)]
+    check: Vec<Vec3>,
 }
 
 /// The state hash's chunk hashes, computed in the step's last pass while the agents are in cache.
@@ -168,6 +171,8 @@ impl Rk4 {
             positions: None,
             fresh: false,
             replicas: None,
+            #[cfg(debug_assertions)]
+            check: vec![Vec3::zeros(); crate::parallel::n_chunks(n, model.chunk())],
         })
     }
 
@@ -222,6 +227,8 @@ impl Rk4 {
         if !self.fresh {
             self.positions = None;
         }
+        #[cfg(debug_assertions)]
+        self.check_carried(model, y, exec);
         self.fresh = false;
         if self.streaming.is_some() {
             self.step_streaming(model, input, t, dt, y, exec)
@@ -231,5 +238,20 @@ impl Rk4 {
             self.step_stages(model, input, t, dt, y, exec)
         }
         self.fresh = true;
+    }
+
+    /// The carried position sum is the one this step would take from `y` (a caller that
+    /// changed the state since the last step without [`Rk4::forget`] breaks it, and the physics
+    /// with it): recomputed, bit for bit, in debug builds.
+    #[cfg(debug_assertions)]
+    fn check_carried(&mut self, model: &Model, y: &State, exec: &Exec) {
+        if let Some(carried) = self.positions {
+            let sum = blocks::chunked_sum(exec, model.chunk(), &y.q, &mut self.check);
+            assert!(
+                carried.map(f64::to_bits) == sum.map(f64::to_bits),
+                "the position sum carried from the last step ({carried:?}) is not the state's ({sum:?}): the state \
+                 changed without Rk4::forget"
+            );
+        }
     }
 }
