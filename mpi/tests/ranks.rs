@@ -185,12 +185,13 @@ fn split_runs_reproduce_the_golden_manifest() {
     let t = text(&out);
     assert!(out.status.success(), "{t}");
     assert!(t.contains("entries match on 3 ranks × 1 thread(s), 0 differ"), "{t}");
-    let matched: usize = t.split("golden ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
-    assert!(matched >= 8, "{t}");
-    assert!(t.contains("large-random                 ok") && t.contains("external                     ok"), "{t}");
-    // Two entries of the manifest, one hash of the first changed.
     let golden =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../sim-core/tests/golden.toml")).unwrap();
+    // Every entry, the pairwise kernels' and flocking's included.
+    let matched: usize = t.split("golden ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    assert_eq!(matched, golden.matches("[[entry]]").count(), "{t}");
+    assert!(t.contains("large-random                 ok") && t.contains("external                     ok"), "{t}");
+    // Two entries of the manifest, one hash of the first changed.
     let mut blocks = golden.split("[[entry]]");
     let header = blocks.next().unwrap();
     let pick =
