@@ -2,7 +2,8 @@
 //! folder, and run a command with a watchdog so that no test can hang.
 //!
 //! The binaries are built by `cargo build --workspace --bins` (README's test command does that
-//! before `cargo test`); they sit next to the test executable's `deps/` folder.
+//! before `cargo test`, which builds the examples); they sit next to the test executable's
+//! `deps/` folder, the examples in `examples/`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -13,7 +14,11 @@ pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test knows its own path");
     let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>");
     let path = dir.join(name);
-    assert!(path.exists(), "{} is missing: run `cargo build --workspace --bins` first", path.display());
+    assert!(
+        path.exists(),
+        "{} is missing: run `cargo build --workspace --bins --examples` first (README's test command does)",
+        path.display()
+    );
     path
 }
 

@@ -1,9 +1,11 @@
 //! `sim-mpi`: one spheretrack run split across MPI ranks, with the bits of one process.
 //!
-//! `mpirun -np R sim-mpi run <the flags of sim-server run>`: each rank holds a contiguous range
-//! of whole chunks of agents (`sim_core::Part`) and integrates them; the sums over all agents
-//! that each RK4 stage needs combine through sim-core's fixed tree over chunk indices, every rank
-//! gathering every rank's subtree roots ([`MpiPeers`]) and finishing the same tree. Rank 0 writes
+//! `mpirun -np R sim-mpi run <the flags of sim-server run>`: each rank integrates a contiguous
+//! range of whole chunks of agents (`sim_core::Part`; it holds only those for the mean field,
+//! the whole state where each agent sums over all the others, receiving the others' agents
+//! after each stage); the sums over all agents that each RK4 stage needs combine through
+//! sim-core's fixed tree over chunk indices, every rank gathering every rank's subtree roots
+//! ([`MpiPeers`]) and finishing the same tree. Rank 0 writes
 //! the metrics, states and summary, which are those of `sim-server run` on one process, bit for
 //! bit, for any R and any threads per rank.
 //!

@@ -97,7 +97,7 @@ fn large_n_and_the_flat_model_and_more_ranks_than_chunks_have_the_same_bits() {
 }
 
 /// Models whose agents each sum over all the others: every rank holds the whole state,
-/// integrates its chunks (the model's, 16 agents at N = 10³) and receives the others' after each
+/// integrates its chunks (the model's, 15 agents at N = 10³) and receives the others' after each
 /// stage.
 #[test]
 fn the_pairwise_kernel_and_flocking_have_the_bits_of_one_process_on_any_rank_count() {

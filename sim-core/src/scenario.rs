@@ -238,9 +238,9 @@ pub enum ScenarioError {
         "part {index} of {parts} holds {n} of the {total} agents and needs about {} of memory{}, and {} is \
          available to it: {}",
         gib(*needed),
-        if *whole_data { " (its initial data are read whole before they are cut: use [random] data to draw a part's alone)" } else { "" },
+        if *whole_data && !*whole_state { " (its initial data are read whole before they are cut: use [random] data to draw a part's alone)" } else { "" },
         gib(*available),
-        if n == total && *parts > 1 {
+        if *whole_state {
             "every part of a model whose agents each sum over all the others (a pairwise kernel, psi ≠ 0) holds the \
              whole state; use fewer parts (ranks) on each host, or fewer agents"
         } else {
@@ -262,6 +262,8 @@ pub enum ScenarioError {
         available: u64,
         /// The initial data are whole in memory before they are cut (`[data]`, a states file).
         whole_data: bool,
+        /// Every part holds the whole state ([`Part::whole_state`]).
+        whole_state: bool,
     },
 }
 
@@ -285,6 +287,10 @@ fn gib(bytes: u64) -> String {
 /// Bytes per agent at a run's peak, as measured with the stage schedule at N = 10⁶ (245 B: the
 /// scenario's initial state, the world's state, the RK4 buffers and scratch), rounded up.
 const BYTES_PER_AGENT: u64 = 256;
+/// What a part that holds the whole state needs beyond [`memory_estimate`], per agent: the
+/// exchange's buffer of every part's agents (48 B) and the general stage passes' larger buffers
+/// (about 264 B an agent against the 245 measured), rounded up.
+const REPLICA_BYTES_PER_AGENT: u64 = 64;
 /// What a run needs beside its agents (code, threads, buffers of fixed size), rounded up.
 const BYTES_BESIDE_AGENTS: u64 = 64 << 20;
 
@@ -529,7 +535,13 @@ impl Scenario {
                 // Data from a file are whole on every part until they are cut (only random data
                 // are drawn for the part alone): such a part needs the whole run's estimate.
                 let whole_data = init.is_some() || file.data.is_some();
-                let needed = memory_estimate(if whole_data { n as u64 } else { held });
+                let needed = match part.whole_state {
+                    // The whole run, and the exchange's buffer of every part's agents.
+                    true => {
+                        memory_estimate(n as u64).saturating_add((n as u64).saturating_mul(REPLICA_BYTES_PER_AGENT))
+                    }
+                    false => memory_estimate(if whole_data { n as u64 } else { held }),
+                };
                 if needed > memory {
                     return Err(ScenarioError::PartTooLarge {
                         index,
@@ -539,6 +551,7 @@ impl Scenario {
                         needed,
                         available: memory,
                         whole_data,
+                        whole_state: part.whole_state,
                     });
                 }
                 Some(part)

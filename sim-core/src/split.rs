@@ -587,9 +587,14 @@ pub(crate) mod tests {
         // Where each agent sums over all the others, every part holds the whole run.
         let pairwise = ["random.n=10000".to_string(), "kernel=constant".into()];
         let err = Scenario::parse_part(text, &pairwise, None, needed, 3, 1).unwrap_err();
-        assert!(matches!(err, ScenarioError::PartTooLarge { n: 10_000, total: 10_000, .. }), "{err:?}");
+        assert!(
+            matches!(err, ScenarioError::PartTooLarge { n: 10_000, total: 10_000, whole_state: true, .. }),
+            "{err:?}"
+        );
         assert!(err.to_string().contains("holds the whole state; use fewer parts"), "{err}");
-        let sc = Scenario::parse_part(text, &pairwise, None, all, 3, 1).unwrap();
+        // The whole run's estimate, and the exchange's buffer beside it.
+        assert!(Scenario::parse_part(text, &pairwise, None, all, 3, 1).is_err());
+        let sc = Scenario::parse_part(text, &pairwise, None, 2 * all, 3, 1).unwrap();
         assert_eq!(sc.initial, Scenario::parse(text, &pairwise, None).unwrap().initial);
     }
 

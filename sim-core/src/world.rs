@@ -260,7 +260,8 @@ impl World {
         self.config
     }
 
-    /// The current state (of a split run: the target and this part's agents).
+    /// The current state (of a split run: the target and the agents this part holds, its own or,
+    /// where every part holds the whole state, all).
     pub fn state(&self) -> &State {
         &self.state
     }
@@ -401,7 +402,7 @@ mod tests {
     /// back (without `Rk4::forget`) is caught in debug builds instead of giving wrong physics.
     #[test]
     #[cfg(debug_assertions)]
-    #[should_panic(expected = "changed without Rk4::forget")]
+    #[should_panic(expected = "the state changed without Rk4::forget")]
     fn a_state_changed_without_forget_is_caught() {
         let mut w = world();
         w.step();

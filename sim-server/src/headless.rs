@@ -63,9 +63,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
 }
 
 /// [`run`] as one part of a run split across processes (`sim-mpi run`, one part per rank): every
-/// part keeps its own agents only (random ones it draws alone; `[data]` and `--init` it reads
-/// whole, then cuts) and integrates them within `memory` bytes (its share of the host's), and part 0 writes the outputs and the summary, which are those of the whole run
-/// on one process. Every part must call it with the same flags.
+/// part of a mean-field run keeps its own agents only (random ones it draws alone; `[data]` and
+/// `--init` it reads whole, then cuts), every part of a run whose agents each sum over all the
+/// others the whole state; each integrates its own within `memory` bytes (its share of the
+/// host's), and part 0 writes the outputs and the summary, which are those of the whole run on
+/// one process. Every part must call it with the same flags.
 pub fn run_part(args: &RunArgs, peers: Arc<dyn Peers>, memory: u64) -> Result<()> {
     run_with(args, Some((peers, memory)))
 }

@@ -276,7 +276,7 @@ fn a_killed_lockstep_participant_is_removed_before_its_deadline_and_journaled() 
     assert!(!journal.contains("evicted lockstep client 1"), "removed as dead, not evicted: {journal}");
 }
 
-/// The client library's example (`clients/examples/controller.rs`) drives a lockstep server
+/// The client library's example (`clients/sim-client/examples/controller.rs`) drives a lockstep server
 /// through 1000 steps reading each snapshot in place, and every input is applied.
 #[test]
 fn the_controller_example_drives_a_lockstep_server() {

@@ -216,6 +216,13 @@ impl SnapshotView<'_> {
     }
 }
 
+// A view that is dropped, not merely unused, ends the connection's borrow: without this the
+// borrow would end at the view's last use, and the connection could receive again while the
+// sample is still lent (the service lends one at a time).
+impl Drop for SnapshotView<'_> {
+    fn drop(&mut self) {}
+}
+
 impl std::fmt::Debug for SnapshotView<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let h = self.header();
@@ -710,11 +717,12 @@ impl Connection {
         let mut looked = start;
         loop {
             let mut newest = None;
-            // Older samples are handed back as newer ones arrive.
+            // The service lends one sample at a time: one is let go before the next is taken,
+            // and kept when it is the newest (or, recording, the oldest unread one).
             while let Some(sample) = self.snap()?.snapshots.receive().map_err(ipc("receive snapshot"))? {
-                newest = Some(sample);
-                if self.recording {
-                    break; // in order: the oldest unread one
+                if self.recording || !self.snap()?.snapshots.has_samples().map_err(ipc("look for snapshots"))? {
+                    newest = Some(sample);
+                    break;
                 }
             }
             if let Some(sample) = newest {
@@ -907,11 +915,19 @@ impl Connection {
     /// every ack into `self.observed` while observing).
     fn poll_acks(&mut self) -> Result<(), ClientError> {
         while let Some(sample) = self.ports.acks.receive().map_err(ipc("receive ack"))? {
-            let ack = Ack::decode(sample.payload())?;
+            let wire = *sample.payload();
+            let own = wire.client_id == self.client_id && self.client_id != 0;
+            // Another client's ack of a status this build does not know is not this client's
+            // fault: an observer skips it, as everyone else does.
+            let ack = match Ack::decode(&wire) {
+                Ok(ack) => ack,
+                Err(e) if own => return Err(e),
+                Err(_) => continue,
+            };
             if let Some(seen) = self.observed.as_mut() {
                 seen.push(ack);
             }
-            if ack.client_id != self.client_id || self.client_id == 0 {
+            if !own {
                 continue;
             }
             if ack.status == AckStatus::Evicted {

@@ -188,7 +188,7 @@ pub(crate) fn chunk_sum(v: Slices<'_>) -> Vec3 {
 }
 
 /// The sum of the vectors: [`chunk_sum`] per chunk, combined by [`tree_sum`].
-pub(crate) fn chunked_sum(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec3 {
+fn chunked_sum(exec: &Exec, chunk: usize, v: &Vectors, sums: &mut [Vec3]) -> Vec3 {
     let v = v.slices();
     exec.map_ranges(chunk, v.len(), sums, |range| chunk_sum(v.range(range)));
     exec.tree_sum(sums, |s| *s)

@@ -51,9 +51,6 @@ pub(crate) struct Rk4 {
     /// On a part of a split run that holds the whole state: the chunks it integrates and the
     /// exchange of every part's agents after each stage pass.
     replicas: Option<Replicas>,
-    /// Per-chunk partials for checking a carried position sum (debug builds only).
-    #[cfg(debug_assertions)]
-    check: Vec<Vec3>,
 }
 
 /// The state hash's chunk hashes, computed in the step's last pass while the agents are in cache.
@@ -171,8 +168,6 @@ impl Rk4 {
             positions: None,
             fresh: false,
             replicas: None,
-            #[cfg(debug_assertions)]
-            check: vec![Vec3::zeros(); crate::parallel::n_chunks(n, model.chunk())],
         })
     }
 
@@ -228,7 +223,7 @@ impl Rk4 {
             self.positions = None;
         }
         #[cfg(debug_assertions)]
-        self.check_carried(model, y, exec);
+        self.check_carried(model, y);
         self.fresh = false;
         if self.streaming.is_some() {
             self.step_streaming(model, input, t, dt, y, exec)
@@ -242,15 +237,22 @@ impl Rk4 {
 
     /// The carried position sum is the one this step would take from `y` (a caller that
     /// changed the state since the last step without [`Rk4::forget`] breaks it, and the physics
-    /// with it): recomputed, bit for bit, in debug builds.
+    /// with it): in debug builds, each chunk's partial of it, kept by the last pass, is
+    /// recomputed from `y` bit for bit. Local to this process (no collective call, so a split
+    /// run makes the same calls in debug and release builds).
     #[cfg(debug_assertions)]
-    fn check_carried(&mut self, model: &Model, y: &State, exec: &Exec) {
-        if let Some(carried) = self.positions {
-            let sum = blocks::chunked_sum(exec, model.chunk(), &y.q, &mut self.check);
+    fn check_carried(&self, model: &Model, y: &State) {
+        if self.positions.is_none() {
+            return;
+        }
+        let (n, chunk) = (y.q.len(), model.chunk());
+        for (c, kept) in self.scratch.finals.iter().enumerate().take(crate::parallel::n_chunks(n, chunk)) {
+            let sum = blocks::chunk_sum(y.q.slices().range(crate::parallel::chunk_range(c, n, chunk)));
             assert!(
-                carried.map(f64::to_bits) == sum.map(f64::to_bits),
-                "the position sum carried from the last step ({carried:?}) is not the state's ({sum:?}): the state \
-                 changed without Rk4::forget"
+                kept.positions.map(f64::to_bits) == sum.map(f64::to_bits),
+                "the position sum carried from the last step is not the state's (chunk {c}: {:?}, the state's {sum:?}): \
+                 the state changed without Rk4::forget",
+                kept.positions
             );
         }
     }

@@ -1,7 +1,7 @@
 """The client: connect to a ``sim-server serve``, receive snapshots as zero-copy NumPy views,
 send commands, read acks, send control requests, take part in lockstep.
 
-It mirrors the Rust client library ``sim_client`` (``clients/src/lib.rs``) and PROTOCOL.md, and
+It mirrors the Rust client library ``sim_client`` (``clients/sim-client/src/lib.rs``) and PROTOCOL.md, and
 works around three problems of the iceoryx2 0.10.0 Python binding:
 
 - ``Sample.payload().len()`` counts bytes for a slice of structs (iceoryx2 #1533): the agent
