@@ -33,6 +33,8 @@
 pub mod codes;
 pub mod decode;
 pub mod layout;
+#[cfg(feature = "model")]
+pub mod model;
 pub mod services;
 pub mod signals;
 pub mod stdout;

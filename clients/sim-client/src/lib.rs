@@ -1051,36 +1051,5 @@ fn state_of(h: &SnapshotHeader, agents: &[AgentState]) -> Result<sim_core::State
 /// The server's model, rebuilt exactly from its run information (for diagnostics and the
 /// theory's predictions).
 pub fn model_spec(info: &RunInfo) -> Result<sim_core::ModelSpec, ClientError> {
-    use sim_core::{ControlLaw, Cooperation, Geometry, Kernel, TargetLaw, Vec3};
-    use sim_protocol::{CooperationKind, LawKind, ModelKind, TargetLawKind};
-    let bad = |e: sim_protocol::UnknownValue| ClientError::BadInfo(e.to_string());
-    let u = info.target_u;
-    Ok(sim_core::ModelSpec {
-        geometry: match ModelKind::try_from(info.model).map_err(bad)? {
-            ModelKind::Sphere => Geometry::Sphere,
-            ModelKind::Flat => Geometry::Flat,
-        },
-        n: usize::try_from(info.n).map_err(|_| ClientError::BadInfo(format!("N = {} does not fit", info.n)))?,
-        sigma: info.sigma,
-        cooperation: match CooperationKind::try_from(info.cooperation).map_err(bad)? {
-            CooperationKind::MeanField => Cooperation::MeanField,
-            CooperationKind::Constant => Cooperation::Pairwise(Kernel::Constant),
-            CooperationKind::CuckerSmale => Cooperation::Pairwise(Kernel::CuckerSmale { beta: info.beta }),
-        },
-        c_q: info.c_q,
-        c_p: info.c_p,
-        psi: info.psi,
-        k0: info.k0,
-        law: match LawKind::try_from(info.law).map_err(bad)? {
-            LawKind::None => ControlLaw::None,
-            LawKind::Paper => ControlLaw::Paper,
-            LawKind::Exact => ControlLaw::Exact,
-            LawKind::Target => ControlLaw::MatchTarget,
-        },
-        target_law: match TargetLawKind::try_from(info.target_law).map_err(bad)? {
-            TargetLawKind::Periodic => TargetLaw::Periodic { a: info.target_a },
-            TargetLawKind::Constant => TargetLaw::Constant(Vec3::new(u[0], u[1], u[2])),
-            TargetLawKind::External => TargetLaw::External,
-        },
-    })
+    sim_protocol::model::model_spec(info).map_err(|e| ClientError::BadInfo(e.to_string()))
 }

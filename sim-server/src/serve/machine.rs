@@ -734,50 +734,19 @@ impl Machine {
 
 /// The run information of a served scenario.
 fn run_info(sc: &Scenario, world: &World, settings: &Settings) -> RunInfo {
-    use sim_core::{ControlLaw, Cooperation, Geometry, Kernel, TargetLaw};
-    use sim_protocol::{CooperationKind, LawKind, ModelKind, TargetLawKind};
     let spec = sc.model.spec();
-    let (cooperation, beta) = match spec.cooperation {
-        Cooperation::MeanField => (CooperationKind::MeanField, 0.0),
-        Cooperation::Pairwise(Kernel::Constant) => (CooperationKind::Constant, 0.0),
-        Cooperation::Pairwise(Kernel::CuckerSmale { beta }) => (CooperationKind::CuckerSmale, beta),
-    };
-    let (target_law, target_u) = match spec.target_law {
-        TargetLaw::Periodic { .. } => (TargetLawKind::Periodic, [0.0; 3]),
-        TargetLaw::Constant(u) => (TargetLawKind::Constant, u.into()),
-        TargetLaw::External => (TargetLawKind::External, [0.0; 3]),
-    };
-    // The scenario's amplitude even when the target is external: a client can drive that law.
-    let target_a = sc.file.a;
-    RunInfo {
-        n: spec.n as u64,
+    let mut info = RunInfo {
         dt: world.dt(),
         start_step: sc.start_step,
         until_step: sc.until_step,
-        model: match spec.geometry {
-            Geometry::Sphere => ModelKind::Sphere,
-            Geometry::Flat => ModelKind::Flat,
-        } as u32,
-        law: match spec.law {
-            ControlLaw::None => LawKind::None,
-            ControlLaw::Paper => LawKind::Paper,
-            ControlLaw::Exact => LawKind::Exact,
-            ControlLaw::MatchTarget => LawKind::Target,
-        } as u32,
-        cooperation: cooperation as u32,
-        target_law: target_law as u32,
-        sigma: spec.sigma,
-        beta,
-        c_q: spec.c_q,
-        c_p: spec.c_p,
-        psi: spec.psi,
-        k0: spec.k0,
-        target_a,
-        target_u,
         max_u: settings.max_u,
         max_subscribers: settings.limits.max_subscribers as u32,
         snapshot_buffer: settings.limits.snapshot_buffer as u32,
         snapshot_bytes: settings.limits.snapshot_bytes(spec.n),
         scenario: sim_protocol::encode_text_lossy(&sc.file.name),
-    }
+        ..RunInfo::default()
+    };
+    // The scenario's amplitude even when the target is external: a client can drive that law.
+    sim_protocol::model::set_model(&mut info, spec, sc.file.a);
+    info
 }
