@@ -234,6 +234,28 @@ impl std::fmt::Debug for SnapshotView<'_> {
     }
 }
 
+/// A snapshot taken from the queue: copied out (the sample let go at once), or the sample lent,
+/// with the time it was received.
+#[allow(
+    clippy::large_enum_variant,
+    reason = "one lives on the stack for the length of a call, and is returned by value"
+)]
+enum Taken {
+    Copy(Snapshot),
+    Lent(Sample<ipc::Service, [AgentState], SnapshotHeader>, u64),
+}
+
+impl Taken {
+    /// (epoch, step).
+    fn key(&self) -> (u64, u64) {
+        let h = match self {
+            Taken::Copy(s) => &s.header,
+            Taken::Lent(sample, _) => sample.user_header(),
+        };
+        (h.epoch, h.step)
+    }
+}
+
 /// A command's acknowledgement, its status decoded (the wire's [`CommandAck`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Ack {
@@ -706,29 +728,54 @@ impl Connection {
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned, copied
     /// out of shared memory ([`Connection::next_snapshot_view`] reads it in place).
     pub fn next_snapshot(&mut self, timeout: Duration) -> Result<Snapshot, ClientError> {
-        self.next_snapshot_view(timeout).map(|view| view.to_snapshot())
+        match self.wait_snapshot(timeout, false)? {
+            Taken::Copy(snapshot) => Ok(snapshot),
+            Taken::Lent(sample, received_ns) => {
+                Ok(Snapshot { header: *sample.user_header(), agents: sample.payload().to_vec(), received_ns })
+            }
+        }
     }
 
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned, read in
     /// place: zero-copy, released when the view is dropped (before the next call on the
     /// connection, which the borrow enforces).
     pub fn next_snapshot_view(&mut self, timeout: Duration) -> Result<SnapshotView<'_>, ClientError> {
-        let (start, mut turns) = (Instant::now(), 0u32);
-        let mut looked = start;
-        loop {
-            let mut newest = None;
-            // The service lends one sample at a time: one is let go before the next is taken,
-            // and kept when it is the newest (or, recording, the oldest unread one).
-            while let Some(sample) = self.snap()?.snapshots.receive().map_err(ipc("receive snapshot"))? {
+        match self.wait_snapshot(timeout, true)? {
+            Taken::Lent(sample, received_ns) => Ok(SnapshotView { sample, received_ns, connection: PhantomData }),
+            Taken::Copy(_) => unreachable!("a copy only when one was asked for"),
+        }
+    }
+
+    /// The newest snapshot in the queue (recording: the oldest unread), lent or copied.
+    fn take_newest(&mut self, lend: bool) -> Result<Option<Taken>, ClientError> {
+        let mut newest = None;
+        while let Some(sample) = self.snap()?.snapshots.receive().map_err(ipc("receive snapshot"))? {
+            if lend {
+                // The service lends one sample at a time: one is let go before the next is
+                // taken, and kept when it is the newest.
                 if self.recording || !self.snap()?.snapshots.has_samples().map_err(ipc("look for snapshots"))? {
-                    newest = Some(sample);
+                    newest = Some(Taken::Lent(sample, sim_protocol::monotonic_ns()));
+                    break;
+                }
+            } else {
+                // Copied as it comes and let go at once; the last copy is the newest.
+                let (header, agents) = (*sample.user_header(), sample.payload().to_vec());
+                newest = Some(Taken::Copy(Snapshot { header, agents, received_ns: sim_protocol::monotonic_ns() }));
+                if self.recording {
                     break;
                 }
             }
-            if let Some(sample) = newest {
-                let received_ns = sim_protocol::monotonic_ns();
-                let h = sample.user_header();
-                let key = (h.epoch, h.step);
+        }
+        Ok(newest)
+    }
+
+    /// Waits up to `timeout` for a snapshot newer than the last returned ([`Connection::take_newest`]).
+    fn wait_snapshot(&mut self, timeout: Duration, lend: bool) -> Result<Taken, ClientError> {
+        let (start, mut turns) = (Instant::now(), 0u32);
+        let mut looked = start;
+        loop {
+            if let Some(taken) = self.take_newest(lend)? {
+                let key = taken.key();
                 if self.recording && self.last == Some(key) {
                     continue; // the history copy of one already read
                 }
@@ -739,7 +786,7 @@ impl Connection {
                         }
                     }
                     self.last = Some(key);
-                    return Ok(SnapshotView { sample, received_ns, connection: PhantomData });
+                    return Ok(taken);
                 }
             }
             self.check_evicted()?;

@@ -134,9 +134,8 @@ fn run() -> Result<ExitCode> {
     // The last step an input was sent for (in this epoch).
     let mut sent_through: Option<u64> = None;
     loop {
-        // Read in place: the controller needs the header only.
-        let (h, finished) = match conn.next_snapshot_view(cli.connect.timeout()) {
-            Ok(snap) => (*snap.header(), snap.finished()),
+        let (h, finished) = match conn.next_snapshot(cli.connect.timeout()) {
+            Ok(snap) => (snap.header, snap.finished()),
             // `--exit-at-until`: the server left after the last step this controller read.
             Err(sim_client::ClientError::Finished { .. }) => break,
             Err(e) => return Err(lost(e).into()),
