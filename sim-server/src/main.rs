@@ -2,11 +2,11 @@
 #![allow(clippy::print_stdout, reason = "a command-line program prints its results")]
 
 mod journal;
+mod loop_times;
 mod pace;
 mod replay;
 mod savefile;
 mod serve;
-mod stages;
 
 // The headless run and the flags that build a scenario are the library's (sim-mpi runs them too).
 use sim_server::{config, headless, memory, output, progress, sweep};

@@ -151,7 +151,8 @@ pub fn encode(world: &World) -> Vec<u8> {
 }
 
 /// Writes the world to `path` (through a temporary file of its own, so a crash never leaves
-/// half a file).
+/// half a file). The server's machine encodes and its IO side writes; this is both, for tests.
+#[cfg(test)]
 pub fn save(world: &World, path: &Path) -> Result<()> {
     write_atomic(path, &encode(world))
 }

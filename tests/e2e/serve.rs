@@ -352,7 +352,7 @@ fn bad_serve_flags_fail_with_a_message_naming_the_flag() {
 }
 
 #[test]
-fn trace_chrome_records_the_hot_loop_stages_and_the_summary_has_percentiles() {
+fn trace_chrome_records_the_hot_loops_spans_and_the_summary_has_percentiles() {
     let out = TestDir::new("trace_out");
     let path = out.path("trace.json");
     let mut served = Served::start(
@@ -369,11 +369,11 @@ fn trace_chrome_records_the_hot_loop_stages_and_the_summary_has_percentiles() {
     );
     served.stopped();
     let trace = std::fs::read_to_string(&path).expect("the trace file was written");
-    for stage in ["integrate", "publish", "apply", "journal"] {
-        assert!(trace.contains(&format!("\"name\":\"{stage}\"")), "no `{stage}` span in the trace");
+    for span in ["integrate", "publish", "apply", "journal"] {
+        assert!(trace.contains(&format!("\"name\":\"{span}\"")), "no `{span}` span in the trace");
     }
     let stdout = std::fs::read_to_string(served.dir.path("server.stdout")).unwrap();
-    assert!(stdout.contains("p99 µs") && stdout.lines().any(|l| l.starts_with("integrate ")), "{stdout}");
+    assert!(stdout.contains("p99 µs") && stdout.lines().any(|l| l.starts_with("step ")), "{stdout}");
 }
 
 #[test]

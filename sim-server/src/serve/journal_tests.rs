@@ -5,7 +5,7 @@ use super::machine::{Effect, Event, Machine, Settings};
 use crate::journal::{self, Entry, Journal, JournalWriter};
 use crate::pace::Pace;
 use crate::replay::{replay_journal, report};
-use sim_protocol::{ControlKind, ControlRequest, Limits};
+use sim_protocol::{ControlKind, ControlRequest, ControlResponse, Limits};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -13,6 +13,8 @@ use std::time::Instant;
 struct Served {
     m: Machine,
     writer: Option<JournalWriter>,
+    /// The journal's path, where a save is refused.
+    journal_path: PathBuf,
     dir: PathBuf,
 }
 
@@ -23,7 +25,7 @@ impl Served {
         std::fs::create_dir_all(&dir).unwrap();
         let sc = sim_core::Scenario::parse(sim_core::scenario::builtin("paper-complete-exact").unwrap(), &[], None)
             .expect("valid scenario");
-        let world = super::requests::fresh_world(&sc).unwrap();
+        let world = super::machine::fresh_world(&sc).unwrap();
         let mut writer = JournalWriter::create(&dir.join("j"), &sc.toml, 1).unwrap();
         // What `serve::run` writes before the machine starts.
         writer.entry(&Entry::Init { step: 0 }).unwrap();
@@ -31,46 +33,61 @@ impl Served {
         let settings = Settings {
             external: false,
             max_u: 10.0,
-            paused: true,
+            paused: false,
             exit_at_until: false,
             min_participants: 1,
             hash_every: 1,
             journal: true,
             when_empty: sim_protocol::WhenEmpty::Wait,
             limits: Limits::default(),
-            journal_path: Some(writer.path().to_path_buf()),
         };
         let m = Machine::new(sc, world, settings, Pace::Fast, Instant::now());
-        let mut s = Served { m, writer: Some(writer), dir };
+        let journal_path = writer.path().to_path_buf();
+        let mut s = Served { m, writer: Some(writer), journal_path, dir };
         s.carry_out();
         s
     }
 
-    /// What `Io::carry_out` does with the journal's effects.
-    fn carry_out(&mut self) {
+    /// What `Io::carry_out` does with the journal's and the files' effects; the response, if
+    /// a request was answered.
+    fn carry_out(&mut self) -> Option<ControlResponse> {
+        let mut response = None;
         let mut effects = Vec::new();
-        self.m.swap_effects(&mut effects);
-        let w = self.writer.as_mut().expect("journaling");
-        for effect in effects {
-            match effect {
-                Effect::Journal(entry) => w.entry(&entry).unwrap(),
-                Effect::Note { step, text } => w.line(format_args!("note {step} {text}")).unwrap(),
-                Effect::Ack(_) | Effect::Publish { .. } => {}
+        loop {
+            self.m.swap_effects(&mut effects);
+            if effects.is_empty() {
+                return response;
+            }
+            for effect in effects.drain(..) {
+                if let Some(done) = super::files::carry_out(&effect, Some(&self.journal_path)) {
+                    self.m.handle(Event::File(done), Instant::now());
+                    continue;
+                }
+                let w = self.writer.as_mut().expect("journaling");
+                match effect {
+                    Effect::Journal(entry) => w.entry(&entry).unwrap(),
+                    Effect::Note { step, text } => w.line(format_args!("note {step} {text}")).unwrap(),
+                    Effect::Respond(r) => response = Some(*r),
+                    _ => {}
+                }
             }
         }
     }
 
+    /// Takes `n` steps, one a tick (the run is fast).
     fn steps(&mut self, n: u64) {
         for _ in 0..n {
-            self.m.step();
+            let before = self.m.world().step_index();
+            self.m.handle(Event::Tick, Instant::now());
             self.carry_out();
+            assert_eq!(self.m.world().step_index(), before + 1, "a fast run steps at every tick");
         }
     }
 
     fn request(&mut self, kind: ControlKind, path: &Path) -> Result<String, String> {
         let req = ControlRequest::new(kind).with_text(path.to_str().unwrap()).unwrap();
-        let r = self.m.handle(Event::Request(&req), Instant::now()).expect("answered");
-        self.carry_out();
+        self.m.handle(Event::Request(&req), Instant::now());
+        let r = self.carry_out().expect("answered");
         if r.ok == 1 {
             Ok(r.message())
         } else {

@@ -8,6 +8,7 @@
 //! world, and refusals are answered with reasons.
 
 mod clients;
+mod files;
 #[cfg(test)]
 mod journal_tests;
 mod machine;
@@ -15,22 +16,21 @@ mod ports;
 #[cfg(test)]
 mod properties;
 mod queue;
-mod requests;
 #[cfg(test)]
 mod tests;
 
-use machine::{Effect, Event, Exit, Machine, Next, Settings};
+use machine::{Effect, Event, Exit, Machine, Settings};
 use ports::{census, cleanup_dead, remove_stale_nodes, Ports};
 
 use crate::config::ScenarioArgs;
 use crate::journal::{Entry, JournalWriter};
+use crate::loop_times::{LoopTimes, Phase};
 use crate::pace::Pace;
-use crate::stages::Stage;
 use anyhow::{bail, Context, Result};
 use sim_core::Metrics;
 use sim_protocol::iceoryx2::port::update_connections::UpdateConnections;
 use sim_protocol::iceoryx2::prelude::*;
-use sim_protocol::{AgentState, Instance, Limits, SnapshotHeader, Summary};
+use sim_protocol::{AgentState, ControlResponse, Instance, Limits, SnapshotHeader, Summary};
 use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -69,7 +69,7 @@ pub struct ServeArgs {
     /// Journal the state hash every K steps.
     #[arg(long, default_value_t = 1, value_name = "K")]
     hash_every: u64,
-    /// Write a Chrome/Perfetto trace of the hot loop's stages.
+    /// Write a Chrome/Perfetto trace of the hot loop's spans (apply, integrate, hash, publish, journal).
     #[arg(long, value_name = "FILE")]
     trace_chrome: Option<PathBuf>,
     /// Commands with |u| above this are refused.
@@ -146,7 +146,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     if stale > 0 {
         info!("removed the resources of {stale} dead node(s) in this prefix");
     }
-    let world = requests::fresh_world(&sc)?;
+    let world = machine::fresh_world(&sc)?;
     let ports = Ports::open(&instance, world.model().n(), limits)?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -185,16 +185,18 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         journal: journal.is_some(),
         when_empty: args.when_empty,
         limits,
-        journal_path: journal.as_ref().map(|j| j.path().to_path_buf()),
     };
     let mut io = Io {
         ports: &ports,
+        journal_path: journal.as_ref().map(|j| j.path().to_path_buf()),
         journal,
         journal_failed: false,
         publish_errors: 0,
         effects: Vec::with_capacity(64),
+        response: None,
         last_census: Instant::now(),
         census_due: false,
+        times: LoopTimes::default(),
     };
     let mut m = Machine::new(sc, world, settings, args.pace, Instant::now());
     io.carry_out(&mut m);
@@ -208,7 +210,14 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         snapshot_mib = limits.snapshot_bytes(m.world().model().n()) as f64 / (1 << 20) as f64,
         "serving"
     );
+    serve_loop(&mut io, &mut m, &waitset, args.wait);
+    Ok(io.exit(&m))
+}
 
+/// The loop: each turn looks for a termination signal, hands the machine what arrived, then a
+/// tick, carries out what it asks, waits as long as it allows (the `--wait` strategy), and
+/// does the housekeeping when it is due. Until the machine stops.
+fn serve_loop(io: &mut Io<'_>, m: &mut Machine, waitset: &WaitSet<ipc::Service>, strategy: sim_protocol::WaitStrategy) {
     let mut housekeeping = Instant::now();
     // Since when the loop has had nothing to do (for the spin of `--wait hybrid`).
     let mut idle_since: Option<Instant> = None;
@@ -216,121 +225,48 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     while m.exit().is_none() {
         // Only SIGINT and SIGTERM end the server; any other signal merely interrupted a wait.
         if let Some(signal) = sim_protocol::signals::termination() {
-            m.stop(Exit::Signal(signal));
+            m.handle(Event::Signal(signal), Instant::now());
             break;
         }
-        io.take_events(&mut m);
-        if m.exit().is_some() {
-            break;
-        }
-        match m.next(Instant::now()) {
-            Next::Step => {
-                idle_since = None;
-                m.step();
-                io.carry_out(&mut m);
-                if housekeeping.elapsed() >= HOUSEKEEPING {
-                    housekeeping = Instant::now();
-                    io.housekeeping(&mut m);
-                }
-            }
-            Next::Wait(timeout) => {
-                io.carry_out(&mut m);
+        io.take_events(m);
+        match io.tick(m) {
+            None => idle_since = None,
+            Some(timeout) => {
                 let idle = *idle_since.get_or_insert_with(Instant::now);
-                if args.wait.spins_after(idle.elapsed()) {
+                if strategy.spins_after(idle.elapsed()) {
                     // Poll again at once: the next command is seen within a µs, not a wake-up.
-                    if housekeeping.elapsed() >= HOUSEKEEPING {
-                        housekeeping = Instant::now();
-                        let _ = io.ports.wake.try_wait(|_| {});
-                        io.ports.snapshots.update_connections().ok();
-                        io.flush_journal(&mut m);
-                        io.housekeeping(&mut m);
-                    }
                     sim_protocol::wait::spin_turn(&mut spin_turns);
-                    continue;
-                }
-                if timeout < PRECISE_SLEEP {
-                    // The wait set's timeout has millisecond granularity; a real-time deadline
-                    // this close is met by a plain (nanosecond) sleep instead.
-                    std::thread::sleep(timeout);
-                    continue;
-                }
-                // A subscriber that connected while nothing was sent gets the history now.
-                io.ports.snapshots.update_connections().ok();
-                io.flush_journal(&mut m);
-                let timeout = if m.pace_is_lockstep() { timeout } else { timeout - PRECISE_SLEEP / 2 };
-                let result = waitset.wait_and_process_once_with_timeout(
-                    |_| {
-                        // Consume the notifications, or the wait set fires again at once.
-                        let _ = io.ports.wake.try_wait(|_| {});
-                        CallbackProgression::Continue
-                    },
-                    timeout,
-                );
-                // An interrupted wait (SIGCONT after Ctrl-Z, SIGUSR1, …) is simply over; the loop
-                // looks for a termination request first thing.
-                if let Err(e) = result {
-                    warn!("wait failed: {e:?}");
-                }
-                if housekeeping.elapsed() >= HOUSEKEEPING {
-                    housekeeping = Instant::now();
-                    io.housekeeping(&mut m);
+                } else {
+                    io.wait(m, waitset, timeout);
                 }
             }
         }
-    }
-
-    let exit = m.exit().cloned().expect("the loop ends only when the machine stops");
-    let reason = match &exit {
-        Exit::Signal(s) => format!("signal {}", sim_protocol::signals::name(*s)),
-        Exit::Requested => "shutdown request".to_string(),
-        Exit::Until => "--until reached".to_string(),
-        Exit::Aborted(why) => format!("abort: {why}"),
-    };
-    io.note(m.world().step_index(), &format!("exit: {reason}"));
-    if let Some(j) = io.journal.take() {
-        if let Err(e) = j.finish(m.world().step_index(), m.world().state_hash(), &reason) {
-            warn!("{e:#}; the journal has no end line");
+        if housekeeping.elapsed() >= HOUSEKEEPING {
+            housekeeping = Instant::now();
+            io.housekeeping(m);
         }
     }
-    let world = m.world();
-    let metrics = Metrics::of(world.model().spec(), world.state());
-    // The summary is for whoever reads stdout; a reader that went away is no reason to fail
-    // the exit (the journal and the ports are already closed properly).
-    let summary = sim_protocol::outln!(
-        "stopped ({reason}) at step {} (t = {}), d = {:.6e}, d_p = {:.6e}, hash {:016x}, realtime overruns {}",
-        world.step_index(),
-        world.time(),
-        metrics.d,
-        metrics.d_p,
-        world.state_hash(),
-        m.overruns()
-    )
-    .and_then(|()| sim_protocol::out!("{}", m.times.summary()));
-    if let Err(e) = summary {
-        if !sim_protocol::stdout::closed_by_reader(&e) {
-            warn!("{e}");
-        }
-    }
-    // The ports (and with them every iceoryx2 file of this node) go when this function returns.
-    Ok(match exit {
-        Exit::Aborted(_) => ExitCode::from(3),
-        _ => ExitCode::SUCCESS,
-    })
 }
 
-/// The IO half of the server: the ports and the journal.
+/// The IO half of the server: the ports, the journal, the files and the clock.
 struct Io<'a> {
     ports: &'a Ports,
     journal: Option<JournalWriter>,
+    /// The journal's canonical path, if one is written (a save there is refused), kept after a
+    /// write error ended the journal.
+    journal_path: Option<PathBuf>,
     /// A write of the journal failed and the machine is yet to be told.
     journal_failed: bool,
     publish_errors: u64,
     /// The machine's effects are swapped into this buffer (no allocation per step).
     effects: Vec<Effect>,
+    /// The response to the request being handled, once the machine gave it.
+    response: Option<ControlResponse>,
     /// When the nodes of the prefix were last listed.
     last_census: Instant,
     /// List them at the next housekeeping, whenever it was last done.
     census_due: bool,
+    times: LoopTimes,
 }
 
 impl Io<'_> {
@@ -349,8 +285,9 @@ impl Io<'_> {
                     break;
                 }
             };
-            let resp = m.handle(Event::Request(active.payload()), Instant::now()).expect("a request is answered");
+            m.handle(Event::Request(active.payload()), Instant::now());
             self.carry_out(m);
+            let resp = self.response.take().expect("the machine answers every request");
             if let Err(e) = active.send_copy(resp) {
                 warn!("cannot answer a control request (client gone?): {e:?}");
             }
@@ -378,9 +315,54 @@ impl Io<'_> {
         }
     }
 
-    /// Dead nodes: lockstep participants among them are removed (the machine decides), then
-    /// their resources are cleaned up.
+    /// The machine's tick, timed when it stepped; how long it may wait, when it did not.
+    fn tick(&mut self, m: &mut Machine) -> Option<Duration> {
+        let stopping = m.exit().is_some();
+        let start = Instant::now();
+        m.handle(Event::Tick, start);
+        let took = start.elapsed();
+        let wait = self.carry_out(m);
+        if wait.is_none() && !stopping {
+            self.times.record(Phase::Step, took);
+        }
+        wait
+    }
+
+    /// Waits up to `timeout` for a request or a command (the wake event), or sleeps a deadline
+    /// that the wait set's millisecond timeout cannot meet.
+    fn wait(&mut self, m: &mut Machine, waitset: &WaitSet<ipc::Service>, timeout: Duration) {
+        if timeout < PRECISE_SLEEP {
+            std::thread::sleep(timeout);
+            return;
+        }
+        // A subscriber that connected while nothing was sent gets the history now, and what
+        // the journal holds is on disk before an idle stretch.
+        self.ports.snapshots.update_connections().ok();
+        self.flush_journal(m);
+        let timeout = if m.pace_is_lockstep() { timeout } else { timeout - PRECISE_SLEEP / 2 };
+        let result = waitset.wait_and_process_once_with_timeout(
+            |_| {
+                // Consume the notifications, or the wait set fires again at once.
+                let _ = self.ports.wake.try_wait(|_| {});
+                CallbackProgression::Continue
+            },
+            timeout,
+        );
+        // An interrupted wait (SIGCONT after Ctrl-Z, SIGUSR1, …) is simply over; the loop looks
+        // for a termination request first thing.
+        if let Err(e) = result {
+            warn!("wait failed: {e:?}");
+        }
+    }
+
+    /// What the loop does now and then, whatever it is doing: the wake event's notifications
+    /// consumed (a spinning loop never waits on them), history for new subscribers, the journal
+    /// flushed, the prefix's nodes listed (lockstep participants among the dead are removed:
+    /// the machine decides) and the dead ones' resources cleaned up.
     fn housekeeping(&mut self, m: &mut Machine) {
+        let _ = self.ports.wake.try_wait(|_| {});
+        self.ports.snapshots.update_connections().ok();
+        self.flush_journal(m);
         if self.census_due || self.last_census.elapsed() >= CENSUS {
             self.census_due = false;
             self.last_census = Instant::now();
@@ -416,38 +398,52 @@ impl Io<'_> {
         }
     }
 
-    /// Carries out the machine's effects, in order.
-    fn carry_out(&mut self, m: &mut Machine) {
+    /// Carries out the machine's effects, in order, until it has none left (a file done is an
+    /// event that brings more); returns the wait a tick asked for.
+    fn carry_out(&mut self, m: &mut Machine) -> Option<Duration> {
+        let mut wait = None;
         let mut effects = std::mem::take(&mut self.effects);
-        m.swap_effects(&mut effects);
-        for effect in effects.drain(..) {
-            match effect {
-                Effect::Ack(ack) => {
-                    if let Err(e) = self.ports.acks.send_copy(ack) {
-                        warn!("cannot send an ack: {e:?}");
-                    }
-                }
-                Effect::Publish { hash } => {
-                    let t = Instant::now();
-                    {
-                        let _s = debug_span!("publish").entered();
-                        self.publish(m, hash);
-                    }
-                    m.times.record(Stage::Publish, t.elapsed().as_nanos() as u64);
-                }
-                Effect::Journal(entry) => {
-                    let t = Instant::now();
-                    {
-                        let _s = debug_span!("journal").entered();
-                        self.journal_with(|j| j.entry(&entry));
-                    }
-                    m.times.record(Stage::Journal, t.elapsed().as_nanos() as u64);
-                }
-                Effect::Note { step, text } => self.note(step, &text),
+        loop {
+            m.swap_effects(&mut effects);
+            if effects.is_empty() {
+                break;
             }
+            for effect in effects.drain(..) {
+                match effect {
+                    Effect::Respond(resp) => self.response = Some(*resp),
+                    Effect::Ack(ack) => {
+                        if let Err(e) = self.ports.acks.send_copy(ack) {
+                            warn!("cannot send an ack: {e:?}");
+                        }
+                    }
+                    Effect::Publish { hash } => {
+                        let t = Instant::now();
+                        {
+                            let _s = debug_span!("publish").entered();
+                            self.publish(m, hash);
+                        }
+                        self.times.record(Phase::Publish, t.elapsed());
+                    }
+                    Effect::Journal(entry) => {
+                        let t = Instant::now();
+                        {
+                            let _s = debug_span!("journal").entered();
+                            self.journal_with(|j| j.entry(&entry));
+                        }
+                        self.times.record(Phase::Journal, t.elapsed());
+                    }
+                    Effect::Note { step, text } => self.note(step, &text),
+                    Effect::WriteSave { .. } | Effect::ReadSave { .. } => {
+                        let done = files::carry_out(&effect, self.journal_path.as_deref());
+                        m.handle(Event::File(done.expect("a file effect")), Instant::now());
+                    }
+                    Effect::Wait(timeout) => wait = Some(timeout),
+                }
+            }
+            self.tell_journal_stopped(m);
         }
         self.effects = effects;
-        self.tell_journal_stopped(m);
+        wait
     }
 
     fn note(&mut self, step: u64, text: &str) {
@@ -525,9 +521,51 @@ impl Io<'_> {
             warn!("cannot publish snapshot {step}: {e} ({} failures so far)", self.publish_errors);
         }
     }
+
+    /// The exit: noted and journaled (its end line), the summary on stdout, the exit code.
+    fn exit(&mut self, m: &Machine) -> ExitCode {
+        let exit = m.exit().cloned().expect("the loop ends only when the machine stops");
+        let reason = match &exit {
+            Exit::Signal(s) => format!("signal {}", sim_protocol::signals::name(*s)),
+            Exit::Requested => "shutdown request".to_string(),
+            Exit::Until => "--until reached".to_string(),
+            Exit::Aborted(why) => format!("abort: {why}"),
+        };
+        let world = m.world();
+        self.note(world.step_index(), &format!("exit: {reason}"));
+        if let Some(j) = self.journal.take() {
+            if let Err(e) = j.finish(world.step_index(), world.state_hash(), &reason) {
+                warn!("{e:#}; the journal has no end line");
+            }
+        }
+        let metrics = Metrics::of(world.model().spec(), world.state());
+        // The summary is for whoever reads stdout; a reader that went away is no reason to fail
+        // the exit (the journal and the ports are already closed properly).
+        let summary = sim_protocol::outln!(
+            "stopped ({reason}) at step {} (t = {}), d = {:.6e}, d_p = {:.6e}, hash {:016x}, realtime overruns {}",
+            world.step_index(),
+            world.time(),
+            metrics.d,
+            metrics.d_p,
+            world.state_hash(),
+            m.overruns()
+        )
+        .and_then(|()| sim_protocol::out!("{}", self.times.summary()));
+        if let Err(e) = summary {
+            if !sim_protocol::stdout::closed_by_reader(&e) {
+                warn!("{e}");
+            }
+        }
+        // The ports (and with them every iceoryx2 file of this node) go when `run` returns.
+        match exit {
+            Exit::Aborted(_) => ExitCode::from(3),
+            _ => ExitCode::SUCCESS,
+        }
+    }
 }
+
 /// Installs the tracing subscriber: `RUST_LOG` filters the log on stderr; a Chrome trace, if
-/// asked for, records the hot loop's stage spans (debug level) whatever `RUST_LOG` says.
+/// asked for, records the hot loop's spans (debug level) whatever `RUST_LOG` says.
 fn init_tracing(chrome: Option<&Path>) -> Result<Option<tracing_chrome::FlushGuard>> {
     use tracing_subscriber::filter::LevelFilter;
     use tracing_subscriber::prelude::*;

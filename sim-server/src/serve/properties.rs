@@ -5,13 +5,14 @@
 //! the run's journal replays identical (restores included, from the states the journal keeps).
 //! Everything a client can send is in the mix; saves go to two files in a folder of the test.
 
-use super::machine::{Effect, Event, Machine, Next, NodeCensus, Run, Settings};
+use super::machine::{Effect, Event, Machine, NodeCensus, Run, Settings};
 use crate::journal::{Entry, Journal, JournalWriter};
 use crate::pace::Pace;
 use crate::replay::{replay_journal, Verdict};
 use proptest::prelude::*;
 use sim_protocol::{
-    AckStatus, ControlKind, ControlRequest, Limits, RunState, TargetCommand, WhenEmpty, FLAG_FINISHED, FLAG_PAUSED,
+    AckStatus, ControlKind, ControlRequest, ControlResponse, Limits, RunState, TargetCommand, WhenEmpty, FLAG_FINISHED,
+    FLAG_PAUSED,
 };
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
@@ -124,7 +125,7 @@ impl Driver {
         let text = sim_core::scenario::builtin("paper-complete-exact").expect("built in");
         let overrides = ["until=0.3".to_string(), "target_law=\"external\"".to_string()];
         let sc = sim_core::Scenario::parse(text, &overrides, None).expect("valid scenario");
-        let world = super::requests::fresh_world(&sc).expect("a world");
+        let world = super::machine::fresh_world(&sc).expect("a world");
         let settings = Settings {
             external: true,
             max_u: 10.0,
@@ -135,7 +136,6 @@ impl Driver {
             journal: true,
             when_empty,
             limits: Limits::default(),
-            journal_path: None,
         };
         let t0 = Instant::now();
         let (step, hash) = (world.step_index(), world.state_hash());
@@ -157,34 +157,61 @@ impl Driver {
         self.t0 + Duration::from_millis(self.now_ms)
     }
 
-    /// Takes the machine's effects into the journal and the ledger, checking each ack.
-    fn effects(&mut self) {
+    /// Takes the machine's effects into the journal and the ledger, checking each ack, and
+    /// carries out the file effects as the IO side does (what became of the file goes back as an
+    /// event) until there are none; returns the response to a request, if one was handled.
+    fn effects(&mut self) -> Option<ControlResponse> {
+        let mut response = None;
         let mut effects = Vec::new();
-        self.m.swap_effects(&mut effects);
-        for e in effects {
-            match e {
-                Effect::Journal(entry) => self.journal.push(entry),
-                Effect::Ack(ack) => match AckStatus::try_from(ack.status).expect("a valid status") {
-                    AckStatus::Evicted => {}
-                    AckStatus::Lost => {
-                        let sent = self.ledger.since_register.get(&ack.client_id);
-                        let arrived = sent.map(|s| s.range(ack.seq..=ack.apply_at_step).next().copied());
-                        assert_eq!(arrived.flatten(), None, "a lost notice names a seq that arrived: {ack:?}");
-                        assert!(1 <= ack.seq && ack.seq <= ack.apply_at_step, "an empty lost range: {ack:?}");
-                        self.ledger.lost.entry(ack.client_id).or_default().extend(ack.seq..=ack.apply_at_step);
-                        self.ledger.lost_total += ack.apply_at_step - ack.seq + 1;
-                    }
-                    _ => {
-                        let key = (ack.client_id, ack.seq);
-                        let n = self.ledger.outcomes.entry(key).or_default();
-                        *n += 1;
-                        let sent = self.ledger.sent.get(&key).copied().unwrap_or(0);
-                        assert!(*n <= sent, "{key:?}: {n} outcomes for {sent} sends ({ack:?})");
-                    }
-                },
-                Effect::Publish { .. } | Effect::Note { .. } => {}
+        loop {
+            self.m.swap_effects(&mut effects);
+            if effects.is_empty() {
+                return response;
+            }
+            for e in effects.drain(..) {
+                if let Some(done) = super::files::carry_out(&e, None) {
+                    self.m.handle(Event::File(done), self.now());
+                    continue;
+                }
+                self.effect(e, &mut response);
             }
         }
+    }
+
+    fn effect(&mut self, e: Effect, response: &mut Option<ControlResponse>) {
+        match e {
+            Effect::Respond(r) => {
+                assert!(response.is_none(), "two responses to one request");
+                *response = Some(*r);
+            }
+            Effect::Journal(entry) => self.journal.push(entry),
+            Effect::Ack(ack) => match AckStatus::try_from(ack.status).expect("a valid status") {
+                AckStatus::Evicted => {}
+                AckStatus::Lost => {
+                    let sent = self.ledger.since_register.get(&ack.client_id);
+                    let arrived = sent.map(|s| s.range(ack.seq..=ack.apply_at_step).next().copied());
+                    assert_eq!(arrived.flatten(), None, "a lost notice names a seq that arrived: {ack:?}");
+                    assert!(1 <= ack.seq && ack.seq <= ack.apply_at_step, "an empty lost range: {ack:?}");
+                    self.ledger.lost.entry(ack.client_id).or_default().extend(ack.seq..=ack.apply_at_step);
+                    self.ledger.lost_total += ack.apply_at_step - ack.seq + 1;
+                }
+                _ => {
+                    let key = (ack.client_id, ack.seq);
+                    let n = self.ledger.outcomes.entry(key).or_default();
+                    *n += 1;
+                    let sent = self.ledger.sent.get(&key).copied().unwrap_or(0);
+                    assert!(*n <= sent, "{key:?}: {n} outcomes for {sent} sends ({ack:?})");
+                }
+            },
+            Effect::Publish { .. } | Effect::Note { .. } | Effect::Wait(_) => {}
+            Effect::WriteSave { .. } | Effect::ReadSave { .. } => unreachable!("carried out"),
+        }
+    }
+
+    /// Handles a request and returns its response, its file effects carried out.
+    fn request(&mut self, req: &ControlRequest) -> ControlResponse {
+        self.m.handle(Event::Request(req), self.now());
+        self.effects().expect("a request is answered")
     }
 
     fn apply(&mut self, op: &Op) {
@@ -205,7 +232,7 @@ impl Driver {
                 if with_node && client != 0 {
                     req = req.with_node(node_of(client));
                 }
-                let r = self.m.handle(Event::Request(&req), self.now()).expect("a request is answered");
+                let r = self.request(&req);
                 assert_eq!(r.ok == 1, r.code == 0, "ok and code agree: {}", r.message());
                 let registers = kind == ControlKind::Register as u32 || kind == ControlKind::Join as u32;
                 if r.ok == 1 && registers {
@@ -237,7 +264,8 @@ impl Driver {
                 if self.ledger.registered.contains(&client) {
                     self.ledger.since_register.entry(client).or_default().insert(seq);
                 }
-                assert!(self.m.handle(Event::Command(&cmd), self.now()).is_none());
+                self.m.handle(Event::Command(&cmd), self.now());
+                assert!(self.effects().is_none(), "a command gets no response");
             }
             Op::Census(bits) => {
                 let alive = CLIENTS.iter().enumerate().filter(|(i, _)| bits & (1 << i) != 0).map(|(_, c)| node_of(*c));
@@ -248,12 +276,11 @@ impl Driver {
             Op::Wait(ms) => {
                 self.now_ms += ms;
                 for _ in 0..5 {
-                    match self.m.next(self.now()) {
-                        Next::Step => {
-                            self.m.step();
-                            self.effects();
-                        }
-                        Next::Wait(_) => break,
+                    let before = self.m.world().step_index();
+                    self.m.handle(Event::Tick, self.now());
+                    self.effects();
+                    if self.m.world().step_index() == before {
+                        break;
                     }
                 }
             }
@@ -263,8 +290,7 @@ impl Driver {
     }
 
     fn check_status(&mut self) {
-        let r = self.m.handle(Event::Request(&ControlRequest::new(ControlKind::Status)), self.now()).expect("answered");
-        self.effects();
+        let r = self.request(&ControlRequest::new(ControlKind::Status));
         let st = r.status;
         let expected = match self.m.run() {
             Run::Running => RunState::Running,
@@ -296,8 +322,7 @@ impl Driver {
     /// its one outcome; then the journal replays identical.
     fn finish(mut self) {
         let reset = ControlRequest::new(ControlKind::Reset);
-        let r = self.m.handle(Event::Request(&reset), self.now()).expect("answered");
-        self.effects();
+        let r = self.request(&reset);
         if r.ok == 1 {
             for (key, sent) in &self.ledger.sent {
                 let got = self.ledger.outcomes.get(key).copied().unwrap_or(0);

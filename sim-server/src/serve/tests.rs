@@ -2,7 +2,7 @@
 //! processes, no sleeps.
 
 use super::machine::{
-    Effect, Event, Exit, Machine, Next, NodeCensus, Run, Settings, FIRST_ASSIGNED_ID, REPUBLISH_EVERY,
+    Effect, Event, Exit, FileDone, FileFault, Machine, NodeCensus, Run, Settings, FIRST_ASSIGNED_ID, REPUBLISH_EVERY,
 };
 use super::queue::MAX_PENDING;
 use crate::journal::Entry;
@@ -20,6 +20,17 @@ struct Sut {
     effects: Vec<Effect>,
 }
 
+/// What a tick did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Ticked {
+    /// It took a step.
+    Stepped,
+    /// Nothing is due for at most this long.
+    Wait(Duration),
+    /// Nothing: the run stops.
+    Stopped,
+}
+
 fn settings(external: bool) -> Settings {
     Settings {
         external,
@@ -31,7 +42,6 @@ fn settings(external: bool) -> Settings {
         journal: false,
         when_empty: WhenEmpty::Wait,
         limits: Limits::default(),
-        journal_path: None,
     }
 }
 
@@ -39,15 +49,20 @@ fn sut(external: bool, pace: Pace, until: u64) -> Sut {
     sut_with(settings(external), pace, until)
 }
 
-fn sut_with(settings: Settings, pace: Pace, until: u64) -> Sut {
+fn scenario(external: bool, until: u64) -> sim_core::Scenario {
     let text = sim_core::scenario::builtin("paper-complete-exact").expect("built in");
     let mut overrides = vec![format!("until={}", until as f64 * 0.01)];
-    if settings.external {
+    if external {
         overrides.push("target_law=\"external\"".into());
     }
     let sc = sim_core::Scenario::parse(text, &overrides, None).expect("valid scenario");
     assert_eq!(sc.until_step, until);
-    let world = super::requests::fresh_world(&sc).expect("a world");
+    sc
+}
+
+fn sut_with(settings: Settings, pace: Pace, until: u64) -> Sut {
+    let sc = scenario(settings.external, until);
+    let world = super::machine::fresh_world(&sc).expect("a world");
     let t0 = Instant::now();
     let mut s = Sut { m: Machine::new(sc, world, settings, pace, t0), t0, effects: Vec::new() };
     s.drain();
@@ -66,10 +81,24 @@ impl Sut {
         out
     }
 
+    /// Handles `event` at `ms` and returns the effects it queued.
+    fn handle(&mut self, event: Event<'_>, ms: u64) -> Vec<Effect> {
+        self.m.handle(event, self.at(ms));
+        self.drain()
+    }
+
+    /// A request at `ms`, answered as the IO side answers it: a save file it asks for is written
+    /// or read for real (the journal is not kept here), and the response is the one it gives.
     fn request(&mut self, req: ControlRequest, ms: u64) -> ControlResponse {
-        let r = self.m.handle(Event::Request(&req), self.at(ms)).expect("answered");
-        self.drain();
-        r
+        let mut effects = self.handle(Event::Request(&req), ms);
+        loop {
+            let done = effects.iter().find_map(|e| super::files::carry_out(e, None));
+            if let Some(Effect::Respond(r)) = effects.iter().find(|e| matches!(e, Effect::Respond(_))) {
+                assert!(done.is_none(), "a response and a file effect at once");
+                return **r;
+            }
+            effects = self.handle(Event::File(done.expect("a request is answered or asks for its file")), ms);
+        }
     }
 
     fn ok(&mut self, req: ControlRequest) -> ControlResponse {
@@ -96,22 +125,37 @@ impl Sut {
 
     fn send(&mut self, client_id: u64, seq: u64, step: u64, kind: CommandKind, u: [f64; 3]) -> Vec<CommandAck> {
         let c = TargetCommand { client_id, seq, apply_at_step: step, u, kind: kind as u32, ..Default::default() };
-        assert!(self.m.handle(Event::Command(&c), self.t0).is_none());
-        acks(&self.drain())
+        let effects = self.handle(Event::Command(&c), 0);
+        assert!(!effects.iter().any(|e| matches!(e, Effect::Respond(_) | Effect::Wait(_))), "{effects:?}");
+        acks(&effects)
     }
 
-    /// Steps once if the machine says so at `ms`, and returns the acks of the step.
+    /// The loop's turn at `ms`, and the effects it queued.
+    fn tick_effects(&mut self, ms: u64) -> (Ticked, Vec<Effect>) {
+        let before = self.m.world().step_index();
+        let effects = self.handle(Event::Tick, ms);
+        let wait = effects.iter().find_map(|e| if let Effect::Wait(w) = e { Some(*w) } else { None });
+        let ticked = match wait {
+            Some(w) => Ticked::Wait(w),
+            None if self.m.world().step_index() > before => Ticked::Stepped,
+            None => Ticked::Stopped,
+        };
+        (ticked, effects)
+    }
+
+    fn tick(&mut self, ms: u64) -> Ticked {
+        self.tick_effects(ms).0
+    }
+
+    /// Steps once (the machine must say a step is due at `ms`), and returns the acks of the step.
     fn step(&mut self, ms: u64) -> Vec<CommandAck> {
-        assert_eq!(self.m.next(self.at(ms)), Next::Step, "expected a step at {ms} ms (run {:?})", self.m.run());
-        self.m.step();
-        acks(&self.drain())
+        let (ticked, effects) = self.tick_effects(ms);
+        assert_eq!(ticked, Ticked::Stepped, "expected a step at {ms} ms (run {:?})", self.m.run());
+        acks(&effects)
     }
 
     fn run_to_end(&mut self) {
-        while self.m.next(self.t0) == Next::Step {
-            self.m.step();
-            self.drain();
-        }
+        while self.tick(0) == Ticked::Stepped {}
     }
 
     fn notes(&mut self) -> Vec<String> {
@@ -169,8 +213,7 @@ fn refusals_name_their_reason_in_the_ack() {
     assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, [f64::NAN, 0.0, 0.0]), AckStatus::NonFinite);
     assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, [11.0, 0.0, 0.0]), AckStatus::AboveBound);
     let bad = TargetCommand { client_id: 5, seq: 1, kind: 7, ..Default::default() };
-    s.m.handle(Event::Command(&bad), s.t0);
-    assert_eq!(status(&acks(&s.drain())[0]), AckStatus::BadKind);
+    assert_eq!(status(&acks(&s.handle(Event::Command(&bad), 0))[0]), AckStatus::BadKind);
     s.step(0);
     assert_eq!(one(&mut s, 5, 1, 0, CommandKind::Input, U), AckStatus::Late);
     let mut builtin = sut(false, Pace::Fast, 100);
@@ -213,20 +256,21 @@ fn a_reset_supersedes_queued_commands_keeps_the_run_state_and_publishes() {
     assert_eq!((status(&superseded[0]), superseded[0].seq), (AckStatus::Superseded, 1));
     assert_eq!((r.status.step, r.status.epoch), (0, 1));
     assert_eq!(r.status.run_state, RunState::Running as u32, "reset does not pause");
-    assert!(matches!(s.effects.last(), Some(Effect::Journal(Entry::Hash { step: 0, .. }))));
-    assert_eq!(s.m.next(s.t0), Next::Step);
+    let mut journaled = s.effects.iter().filter_map(|e| if let Effect::Journal(j) = e { Some(j) } else { None });
+    assert!(matches!(journaled.next_back(), Some(Entry::Hash { step: 0, .. })), "the new start's hash journaled last");
+    assert_eq!(s.tick(0), Ticked::Stepped);
 }
 
 #[test]
 fn done_for_step_k_makes_a_participant_ready_through_k() {
     let mut s = sut(true, Pace::Lockstep, 100);
     s.join(5, 1000, TimeoutPolicy::Pause);
-    assert!(matches!(s.m.next(s.t0), Next::Wait(_)), "step 0 waits for the participant");
+    assert!(matches!(s.tick(0), Ticked::Wait(_)), "step 0 waits for the participant");
     s.send(5, 1, 2, CommandKind::Done, U);
     for _ in 0..3 {
         s.step(0);
     }
-    assert!(matches!(s.m.next(s.t0), Next::Wait(_)), "done(2) allows steps 0, 1, 2, not 3");
+    assert!(matches!(s.tick(0), Ticked::Wait(_)), "done(2) allows steps 0, 1, 2, not 3");
     let r = s.ok(ControlRequest::new(ControlKind::Status));
     assert_eq!((r.status.step, r.status.participants, r.status.waiting_for), (3, 1, 1));
 }
@@ -238,7 +282,7 @@ fn lockstep_waits_for_min_participants_before_its_first_step() {
     let mut s = sut_with(settings, Pace::Lockstep, 100);
     s.join(5, 1000, TimeoutPolicy::Hold);
     s.send(5, 1, 0, CommandKind::Done, U);
-    assert!(matches!(s.m.next(s.at(5000)), Next::Wait(_)), "one of two: no step, not even after a deadline");
+    assert!(matches!(s.tick(5000), Ticked::Wait(_)), "one of two: no step, not even after a deadline");
     s.join(6, 1000, TimeoutPolicy::Hold);
     s.send(6, 1, 0, CommandKind::Done, U);
     s.step(5000);
@@ -251,8 +295,8 @@ fn hold_steps_at_the_deadline_with_the_last_input() {
     s.join(5, 200, TimeoutPolicy::Hold);
     s.send(5, 1, 0, CommandKind::Input, U);
     s.step(0);
-    assert_eq!(s.m.next(s.at(10)), Next::Wait(super::machine::IDLE_WAIT), "long waits are cut to look around");
-    assert_eq!(s.m.next(s.at(180)), Next::Wait(Duration::from_millis(30)), "the deadline counts from 10 ms");
+    assert_eq!(s.tick(10), Ticked::Wait(super::machine::IDLE_WAIT), "long waits are cut to look around");
+    assert_eq!(s.tick(180), Ticked::Wait(Duration::from_millis(30)), "the deadline counts from 10 ms");
     s.step(210);
     assert_eq!(s.m.world().held_input().z, 0.5, "held");
     assert!(s.notes().iter().any(|n| n.contains("missed its 200 ms deadline for step 1: policy hold")));
@@ -266,10 +310,9 @@ fn behind_a_gateway_a_lockstep_wait_sends_its_snapshot_again_for_hosts_that_miss
     s.send(5, 1, 0, CommandKind::Input, U);
     s.step(0);
     let published = |s: &mut Sut, ms: u64| {
-        let next = s.m.next(s.at(ms));
-        assert!(matches!(next, Next::Wait(w) if w <= REPUBLISH_EVERY), "{next:?} at {ms} ms");
-        let steps: Vec<u64> = s
-            .drain()
+        let (next, effects) = s.tick_effects(ms);
+        assert!(matches!(next, Ticked::Wait(w) if w <= REPUBLISH_EVERY), "{next:?} at {ms} ms");
+        let steps: Vec<u64> = effects
             .iter()
             .filter_map(|e| if let Effect::Publish { hash } = e { Some(s.m.snapshot_header(*hash).step) } else { None })
             .collect();
@@ -294,8 +337,8 @@ fn behind_a_gateway_a_lockstep_wait_sends_its_snapshot_again_for_hosts_that_miss
 fn pause_policy_pauses_and_the_snapshot_says_so() {
     let mut s = sut(true, Pace::Lockstep, 100);
     s.join(5, 100, TimeoutPolicy::Pause);
-    assert!(matches!(s.m.next(s.at(0)), Next::Wait(_)));
-    assert_eq!(s.m.next(s.at(100)), Next::Wait(super::machine::IDLE_WAIT));
+    assert!(matches!(s.tick(0), Ticked::Wait(_)));
+    assert_eq!(s.tick(100), Ticked::Wait(super::machine::IDLE_WAIT));
     assert_eq!(*s.m.run(), Run::Paused);
     let r = s.ok(ControlRequest::new(ControlKind::Status));
     assert_eq!((r.status.flags & FLAG_PAUSED, r.status.run_state), (FLAG_PAUSED, RunState::Paused as u32));
@@ -305,14 +348,15 @@ fn pause_policy_pauses_and_the_snapshot_says_so() {
 fn evict_removes_the_participant_and_with_none_left_the_server_holds() {
     let mut s = sut(true, Pace::Lockstep, 100);
     s.join(5, 100, TimeoutPolicy::Evict);
-    s.m.next(s.at(0));
-    assert!(matches!(s.m.next(s.at(100)), Next::Wait(_)));
-    let notice = acks(&s.drain());
+    s.tick(0);
+    let (ticked, effects) = s.tick_effects(100);
+    assert!(matches!(ticked, Ticked::Wait(_)));
+    let notice = acks(&effects);
     assert_eq!((notice.len(), status(&notice[0]), notice[0].client_id, notice[0].step), (1, AckStatus::Evicted, 5, 0));
     let notes = s.notes();
     assert!(notes.iter().any(|n| n == "evicted lockstep client 5"), "{notes:?}");
     assert!(notes.iter().any(|n| n.contains("no lockstep participant left")), "{notes:?}");
-    assert!(matches!(s.m.next(s.at(10_000)), Next::Wait(_)), "holds with no participant");
+    assert!(matches!(s.tick(10_000), Ticked::Wait(_)), "holds with no participant");
     assert_eq!(s.ok(ControlRequest::new(ControlKind::Status)).status.participants, 0);
     s.join(5, 100, TimeoutPolicy::Evict);
     s.send(5, 1, 0, CommandKind::Done, U);
@@ -323,8 +367,8 @@ fn evict_removes_the_participant_and_with_none_left_the_server_holds() {
 fn abort_policy_stops_the_server_with_the_reason() {
     let mut s = sut(true, Pace::Lockstep, 100);
     s.join(5, 100, TimeoutPolicy::Abort);
-    s.m.next(s.at(0));
-    s.m.next(s.at(100));
+    s.tick(0);
+    s.tick(100);
     assert_eq!(s.m.exit(), Some(&Exit::Aborted("lockstep client 5 missed its 100 ms deadline for step 0".into())));
     assert!(s.refused(ControlRequest::new(ControlKind::Resume)).contains("shutting down"));
 }
@@ -333,7 +377,7 @@ fn abort_policy_stops_the_server_with_the_reason() {
 fn the_snapshot_at_a_run_until_target_already_carries_paused() {
     let mut s = sut(false, Pace::Fast, 100);
     s.ok(ControlRequest::new(ControlKind::Pause));
-    assert_eq!(s.m.next(s.t0), Next::Wait(super::machine::IDLE_WAIT));
+    assert_eq!(s.tick(0), Ticked::Wait(super::machine::IDLE_WAIT));
     s.ok(ControlRequest::new(ControlKind::RunUntil).with_arg(3));
     s.step(0);
     s.step(0);
@@ -377,9 +421,9 @@ fn exit_at_until_stops_the_server() {
 fn realtime_steps_at_absolute_deadlines_and_counts_overruns() {
     // dt = 0.01 at factor 2: one step every 5 ms from the anchor.
     let mut s = sut(false, Pace::Realtime(2.0), 100);
-    assert_eq!(s.m.next(s.at(1)), Next::Wait(Duration::from_millis(4)));
+    assert_eq!(s.tick(1), Ticked::Wait(Duration::from_millis(4)));
     s.step(5);
-    assert_eq!(s.m.next(s.at(6)), Next::Wait(Duration::from_millis(4)), "due at 10 ms, not 5 ms after the last");
+    assert_eq!(s.tick(6), Ticked::Wait(Duration::from_millis(4)), "due at 10 ms, not 5 ms after the last");
     s.step(30);
     assert_eq!(s.m.overruns(), 1, "more than one period late");
 }
@@ -436,21 +480,20 @@ fn join_with_node(s: &mut Sut, id: u64, node: u128, deadline_ms: u64, policy: Ti
 
 fn census(s: &mut Sut, alive: &[u128]) {
     let nodes = NodeCensus { alive: alive.to_vec(), ..NodeCensus::default() };
-    assert!(s.m.handle(Event::Nodes(&nodes), s.t0).is_none());
-    s.drain();
+    s.handle(Event::Nodes(&nodes), 0);
 }
 
 #[test]
 fn a_joiner_of_a_long_idle_server_gets_its_whole_deadline() {
     let mut s = sut(true, Pace::Lockstep, 100);
     s.join(5, 100, TimeoutPolicy::Evict);
-    s.m.next(s.at(0));
-    s.m.next(s.at(100)); // 5 is evicted; the server waits for step 0 with nobody, for 10 s
-    assert!(matches!(s.m.next(s.at(10_000)), Next::Wait(_)));
+    s.tick(0);
+    s.tick(100); // 5 is evicted; the server waits for step 0 with nobody, for 10 s
+    assert!(matches!(s.tick(10_000), Ticked::Wait(_)));
     join_with_node(&mut s, 6, 0, 1000, TimeoutPolicy::Evict, 10_000);
-    assert!(matches!(s.m.next(s.at(10_900)), Next::Wait(_)));
+    assert!(matches!(s.tick(10_900), Ticked::Wait(_)));
     assert_eq!(s.ok(ControlRequest::new(ControlKind::Status)).status.participants, 1, "not evicted at once");
-    s.m.next(s.at(11_001));
+    s.tick(11_001);
     assert_eq!(s.ok(ControlRequest::new(ControlKind::Status)).status.participants, 0, "evicted after its deadline");
 }
 
@@ -497,7 +540,7 @@ fn two_deaths_in_one_census_say_once_that_nobody_is_left() {
     let mut s = sut(true, Pace::Lockstep, 100);
     join_with_node(&mut s, 5, 77, 60_000, TimeoutPolicy::Hold, 0);
     join_with_node(&mut s, 6, 88, 60_000, TimeoutPolicy::Hold, 0);
-    s.m.next(s.at(0));
+    s.tick(0);
     s.send(5, 1, 0, CommandKind::Done, U);
     s.send(6, 1, 0, CommandKind::Done, U);
     s.step(0);
@@ -528,12 +571,12 @@ fn when_empty_decides_what_lockstep_does_without_participants() {
         s.step(0);
         s.ok(ControlRequest::new(ControlKind::Leave).with_client(5));
         assert!(s.notes().iter().any(|n| n.contains(&format!("--when-empty {policy}"))), "{policy}: announced");
-        let next = s.m.next(s.at(1));
+        let next = s.tick(1);
         let st = s.ok(ControlRequest::new(ControlKind::Status)).status;
         assert_eq!(st.when_empty, policy as u32, "status shows the policy");
         match policy {
-            WhenEmpty::Wait => assert!(matches!(next, Next::Wait(_)), "{expect}"),
-            WhenEmpty::Run => assert_eq!(next, Next::Step, "{expect}"),
+            WhenEmpty::Wait => assert!(matches!(next, Ticked::Wait(_)), "{expect}"),
+            WhenEmpty::Run => assert_eq!(next, Ticked::Stepped, "{expect}"),
             WhenEmpty::Pause => assert_eq!(st.run_state, RunState::Paused as u32, "{expect}"),
         }
     }
@@ -630,4 +673,100 @@ fn the_status_says_when_the_journal_stopped() {
     s.m.handle(Event::JournalStopped, s.t0);
     assert_eq!(journal(&mut s), JournalState::Stopped as u32);
     assert_eq!(sut(false, Pace::Fast, 100).ok(ControlRequest::new(ControlKind::Status)).status.journal, 0, "off");
+}
+
+/// The one response among `effects`.
+fn response(effects: &[Effect]) -> ControlResponse {
+    let mut answers = effects.iter().filter_map(|e| if let Effect::Respond(r) = e { Some(**r) } else { None });
+    let r = answers.next().expect("a response");
+    assert!(answers.next().is_none(), "one response only");
+    r
+}
+
+#[test]
+fn a_save_asks_for_its_file_and_answers_with_what_became_of_it() {
+    let mut s = sut(false, Pace::Fast, 100);
+    s.step(0);
+    let save = ControlRequest::new(ControlKind::SaveState).with_text("/saves/one.save").unwrap();
+    let asked = s.handle(Event::Request(&save), 0);
+    let [Effect::WriteSave { path, bytes }] = asked.as_slice() else { panic!("one file effect: {asked:?}") };
+    assert_eq!(path.to_str(), Some("/saves/one.save"));
+    let decoded = crate::savefile::decode(bytes, s.m.world()).expect("the state of this moment");
+    let body = &bytes[..bytes.len() - 8];
+    assert_eq!((decoded.step, decoded.checksum), (1, crate::savefile::fnv1a64(body)), "a whole save file");
+    s.step(0);
+    let written = s.handle(Event::File(FileDone::Written(Ok(()))), 0);
+    let r = response(&written);
+    assert_eq!((r.ok, r.message()), (1, "saved step 1 to /saves/one.save".to_string()), "the step asked for");
+    for (fault, code) in [
+        (FileFault::Forbidden("save-state: that is the journal".into()), RefusalCode::InvalidValue),
+        (FileFault::Io("/saves/one.save: disk full".into()), RefusalCode::FileError),
+    ] {
+        s.handle(Event::Request(&save), 0);
+        let r = response(&s.handle(Event::File(FileDone::Written(Err(fault.clone()))), 0));
+        assert_eq!((r.ok, self::code(&r)), (0, code), "{fault:?}");
+        assert!(r.message().contains(match &fault {
+            FileFault::Forbidden(why) | FileFault::Io(why) => why.as_str(),
+        }));
+    }
+    assert_eq!(s.m.world().step_index(), 2, "nothing else changed");
+}
+
+#[test]
+fn a_request_while_a_file_is_pending_is_refused_and_the_pending_one_still_answered() {
+    let mut s = sut(false, Pace::Fast, 100);
+    let restore = ControlRequest::new(ControlKind::RestoreState).with_text("/saves/x.save").unwrap();
+    assert!(matches!(s.handle(Event::Request(&restore), 0).as_slice(), [Effect::ReadSave { .. }]));
+    let busy = response(&s.handle(Event::Request(&ControlRequest::new(ControlKind::Pause)), 0));
+    assert_eq!((busy.ok, code(&busy)), (0, RefusalCode::WrongState), "{}", busy.message());
+    assert_eq!(busy.status.run_state, RunState::Running as u32, "the pause was not carried out");
+    let r = response(&s.handle(Event::File(FileDone::Read(Err(FileFault::Io("gone".into())))), 0));
+    assert_eq!((r.ok, code(&r), r.message()), (0, RefusalCode::FileError, "gone".to_string()));
+    assert_eq!(s.request(ControlRequest::new(ControlKind::Pause), 0).ok, 1, "answered again after");
+}
+
+#[test]
+fn a_restore_from_scripted_bytes_restores_them_and_refuses_junk_by_name() {
+    let mut s = sut(false, Pace::Fast, 100);
+    for _ in 0..3 {
+        s.step(0);
+    }
+    let saved = crate::savefile::encode(s.m.world());
+    let hash = s.m.world().state_hash();
+    s.step(0);
+    let restore = ControlRequest::new(ControlKind::RestoreState).with_text("/saves/three.save").unwrap();
+    s.handle(Event::Request(&restore), 0);
+    let junk = response(&s.handle(Event::File(FileDone::Read(Ok(b"not a save file".to_vec()))), 0));
+    assert_eq!((junk.ok, code(&junk)), (0, RefusalCode::BadFile));
+    assert!(junk.message().starts_with("/saves/three.save: "), "{}", junk.message());
+    assert_eq!((junk.status.step, junk.status.epoch), (4, 0), "the state is intact");
+    s.handle(Event::Request(&restore), 0);
+    let effects = s.handle(Event::File(FileDone::Read(Ok(saved.clone()))), 0);
+    let r = response(&effects);
+    assert_eq!((r.ok, r.status.step, r.status.state_hash, r.status.epoch), (1, 3, hash, 1), "{}", r.message());
+    let journaled = effects.iter().find_map(|e| match e {
+        Effect::Journal(Entry::Restore { step, new_step, hash, .. }) => Some((*step, *new_step, *hash)),
+        _ => None,
+    });
+    assert_eq!(journaled, Some((4, 3, r.status.state_hash)), "the journal keeps the restore");
+    assert!(effects.iter().any(|e| matches!(e, Effect::Publish { .. })), "the restored state is published");
+}
+
+#[test]
+fn a_reset_gives_the_bits_of_a_world_built_afresh() {
+    let mut s = sut(true, Pace::Fast, 100);
+    s.register(5);
+    s.send(5, 1, 0, CommandKind::Input, U);
+    for _ in 0..7 {
+        s.step(0);
+    }
+    s.ok(ControlRequest::new(ControlKind::Reset));
+    let mut fresh = super::machine::fresh_world(&scenario(true, 100)).expect("a world");
+    assert_eq!(s.m.world().state_hash(), fresh.state_hash(), "the start, bit for bit");
+    assert_eq!(s.m.world().held_input(), fresh.held_input(), "no input held");
+    for _ in 0..5 {
+        s.step(0);
+        fresh.step();
+    }
+    assert_eq!(s.m.world().state_hash(), fresh.state_hash(), "and so every step after");
 }

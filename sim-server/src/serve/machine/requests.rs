@@ -1,11 +1,11 @@
 //! Control requests: what each does to the run state; refusals carry a code for programs and
 //! a reason naming what to fix for people.
 
-use super::machine::{Exit, Machine, Run, FIRST_ASSIGNED_ID};
-use crate::journal::{self, Entry, Restored};
+use super::{Effect, Exit, FileDone, FileFault, Machine, Pending, Run, FIRST_ASSIGNED_ID};
+use crate::journal::{Entry, Restored};
 use crate::pace::Pace;
 use crate::savefile;
-use anyhow::Context;
+use sim_core::Vec3;
 use sim_protocol::{ControlRequest, ControlResponse, RefusalCode, Request};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -22,11 +22,13 @@ impl Refusal {
         Refusal { code, message: message.into() }
     }
 
-    /// A failure of a save or restore: the file could not be read or written (an IO error
-    /// somewhere in its chain), or it was read and refused.
-    fn file(e: anyhow::Error) -> Self {
-        let io = e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some());
-        Refusal::new(if io { RefusalCode::FileError } else { RefusalCode::BadFile }, format!("{e:#}"))
+    /// A save file that could not be written or read: a path the server must not replace is
+    /// an invalid value, anything the file system refused a file error.
+    fn file(fault: FileFault) -> Self {
+        match fault {
+            FileFault::Forbidden(why) => Refusal::new(RefusalCode::InvalidValue, why),
+            FileFault::Io(why) => Refusal::new(RefusalCode::FileError, why),
+        }
     }
 }
 
@@ -34,6 +36,12 @@ impl Refusal {
 struct Done {
     message: String,
     client_id: u64,
+}
+
+/// What became of a request: answered now, or once its file is done.
+enum Outcome {
+    Answer(Result<Done, Refusal>),
+    AfterFile,
 }
 
 impl From<String> for Done {
@@ -49,19 +57,51 @@ impl From<&str> for Done {
 }
 
 impl Machine {
-    /// Answers one control request at `now`.
-    pub(super) fn request(&mut self, raw: &ControlRequest, now: Instant) -> ControlResponse {
-        let outcome = raw
-            .decode()
-            .map_err(|e| Refusal::new(RefusalCode::Malformed, e.to_string()))
-            .and_then(|req| self.carry_out(req, now));
-        match outcome {
-            Ok(done) => self.respond(RefusalCode::Accepted, &done.message, done.client_id),
-            Err(refusal) => self.respond(refusal.code, &refusal.message, 0),
+    /// Answers one control request at `now`, or asks for its file first.
+    pub(super) fn request(&mut self, raw: &ControlRequest, now: Instant) {
+        let outcome = match raw.decode() {
+            Err(e) => Outcome::Answer(Err(Refusal::new(RefusalCode::Malformed, e.to_string()))),
+            // The IO side answers every file effect before the next event: a request while one
+            // is pending is a broken caller, refused rather than left unanswered.
+            Ok(_) if self.pending.is_some() => {
+                Outcome::Answer(Err(Refusal::new(RefusalCode::WrongState, "a save or restore is in progress")))
+            }
+            Ok(req) => self.carry_out(req, now),
+        };
+        if let Outcome::Answer(answer) = outcome {
+            self.answer(answer);
         }
     }
 
-    fn respond(&self, code: RefusalCode, message: &str, client_id: u64) -> ControlResponse {
+    /// The file of the pending save or restore is done: the request is answered now.
+    pub(super) fn file_done(&mut self, done: FileDone) {
+        let answer = match (self.pending.take(), done) {
+            (Some(Pending::Save { path, step }), FileDone::Written(result)) => {
+                result.map_err(Refusal::file).map(|()| {
+                    self.note(format!("saved the state to {}", path.display()));
+                    format!("saved step {step} to {}", path.display()).into()
+                })
+            }
+            (Some(Pending::Restore { path, now }), FileDone::Read(result)) => {
+                result.map_err(Refusal::file).and_then(|bytes| self.restore(&path, bytes, now)).map(Done::from)
+            }
+            (pending, done) => {
+                debug_assert!(false, "a file done that no request waits for: {done:?} for {pending:?}");
+                return;
+            }
+        };
+        self.answer(answer);
+    }
+
+    fn answer(&mut self, answer: Result<Done, Refusal>) {
+        let response = match answer {
+            Ok(done) => self.response(RefusalCode::Accepted, &done.message, done.client_id),
+            Err(refusal) => self.response(refusal.code, &refusal.message, 0),
+        };
+        self.effects.push(Effect::Respond(Box::new(response)));
+    }
+
+    fn response(&self, code: RefusalCode, message: &str, client_id: u64) -> ControlResponse {
         ControlResponse {
             ok: (code == RefusalCode::Accepted) as u32,
             schema: sim_protocol::SCHEMA_VERSION,
@@ -75,12 +115,33 @@ impl Machine {
         }
     }
 
-    fn carry_out(&mut self, req: Request, now: Instant) -> Result<Done, Refusal> {
-        use RefusalCode::{InvalidValue, UnknownClient, WrongState};
+    fn carry_out(&mut self, req: Request, now: Instant) -> Outcome {
         let k = self.world.step_index();
         if self.exit().is_some() && !matches!(req, Request::Status | Request::Info) {
-            return Err(Refusal::new(WrongState, "the server is shutting down"));
+            return Outcome::Answer(Err(Refusal::new(RefusalCode::WrongState, "the server is shutting down")));
         }
+        match req {
+            Request::SaveState { path } => {
+                // The state of this moment, whenever the file is written.
+                let path = PathBuf::from(path);
+                self.effects.push(Effect::WriteSave { path: path.clone(), bytes: savefile::encode(&self.world) });
+                self.pending = Some(Pending::Save { path, step: k });
+                Outcome::AfterFile
+            }
+            Request::RestoreState { path } => {
+                let path = PathBuf::from(path);
+                self.effects.push(Effect::ReadSave { path: path.clone() });
+                self.pending = Some(Pending::Restore { path, now });
+                Outcome::AfterFile
+            }
+            req => Outcome::Answer(self.answer_now(req, now)),
+        }
+    }
+
+    /// Carries out a request that needs no file.
+    fn answer_now(&mut self, req: Request, now: Instant) -> Result<Done, Refusal> {
+        use RefusalCode::{InvalidValue, UnknownClient, WrongState};
+        let k = self.world.step_index();
         Ok(match req {
             Request::Status | Request::Info => "ok".into(),
             Request::Pause => match self.run {
@@ -114,24 +175,18 @@ impl Machine {
                 format!("running until step {step}").into()
             }
             Request::Reset => {
-                let world = fresh_world(&self.sc).map_err(|e| Refusal::new(WrongState, format!("{e:#}")))?;
+                // The scenario's start, restored into the world it has (its threads kept): the
+                // bits of a world built afresh, as replay builds it.
+                let (start, step) = (self.sc.initial.clone(), self.sc.start_step);
+                self.world.restore(start, step, Vec3::zeros()).map_err(|e| Refusal::new(WrongState, e.to_string()))?;
                 self.drop_pending(k);
-                self.world = world;
                 self.renewed(now);
                 self.journal(Entry::Reset { step: k });
                 let (step, hash) = (self.world.step_index(), self.world.state_hash());
                 self.journal(Entry::Hash { step, hash });
                 format!("reset to step {step}").into()
             }
-            Request::SaveState { path } => {
-                if let Some(journal) = &self.settings.journal_path {
-                    let onto = journal::refuse_save_onto(&PathBuf::from(&path), journal).context("save-state");
-                    onto.map_err(|e| Refusal::new(InvalidValue, format!("{e:#}")))?;
-                }
-                // Whatever went wrong, the file could not be written.
-                self.save(path).map_err(|e| Refusal::new(RefusalCode::FileError, format!("{e:#}")))?.into()
-            }
-            Request::RestoreState { path } => self.restore(path, now).map_err(Refusal::file)?.into(),
+            Request::SaveState { .. } | Request::RestoreState { .. } => unreachable!("asked for its file"),
             Request::SetPace { pace } => {
                 let invalid = |e: anyhow::Error| Refusal::new(InvalidValue, format!("{e:#}"));
                 let pace = Pace::parse(&pace).map_err(invalid)?;
@@ -203,24 +258,14 @@ impl Machine {
         }
     }
 
-    /// `save-state`: the exact state to `path`.
-    fn save(&mut self, path: String) -> anyhow::Result<String> {
+    /// `restore-state`: the world from the save file read from `path`, read once, so that what
+    /// is restored is what the journal keeps.
+    fn restore(&mut self, path: &std::path::Path, bytes: Vec<u8>, now: Instant) -> Result<String, Refusal> {
         let k = self.world.step_index();
-        let path = PathBuf::from(path);
-        savefile::save(&self.world, &path)?;
-        self.note(format!("saved the state to {}", path.display()));
-        Ok(format!("saved step {k} to {}", path.display()))
-    }
-
-    /// `restore-state`: the world from the save file at `path`, read once, so that what is
-    /// restored is what the journal keeps.
-    fn restore(&mut self, path: String, now: Instant) -> anyhow::Result<String> {
-        let k = self.world.step_index();
-        let path = PathBuf::from(path);
-        let bytes = savefile::read(&path)?;
-        let saved = savefile::decode(&bytes, &self.world).with_context(|| path.display().to_string())?;
+        let bad = |e: String| Refusal::new(RefusalCode::BadFile, format!("{}: {e}", path.display()));
+        let saved = savefile::decode(&bytes, &self.world).map_err(|e| bad(format!("{e:#}")))?;
         let digest = saved.checksum;
-        self.world.restore(saved.state, saved.step, saved.held)?;
+        self.world.restore(saved.state, saved.step, saved.held).map_err(|e| bad(e.to_string()))?;
         self.drop_pending(k);
         self.renewed(now);
         let (new_step, hash) = (self.world.step_index(), self.world.state_hash());
@@ -259,12 +304,4 @@ impl Machine {
         self.reanchor(now);
         self.publish_now();
     }
-}
-
-/// The scenario's world at its start, hashing inside every step: the server hashes every state
-/// it publishes.
-pub(crate) fn fresh_world(sc: &sim_core::Scenario) -> anyhow::Result<sim_core::World> {
-    let mut world = sc.world()?;
-    world.hash_every_step(true);
-    Ok(world)
 }
