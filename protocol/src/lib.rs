@@ -15,6 +15,7 @@
 //! - [`signals`]: SIGINT/SIGTERM as termination requests, apart from interrupted waits.
 //! - [`wait`]: block, spin or hybrid waits, for server and clients alike.
 //! - [`stdout`]: printing that ends quietly when the reader of stdout has gone (`| head`).
+//! - [`csv_file`]: the CSV outputs (metrics, states) written in blocks, for server and clients.
 //!
 //! Services of an instance `I` (every name starts with `spheretrack/I/`):
 //!
@@ -31,6 +32,7 @@
 //! | `control-relay/requests`, `…/responses` | publish-subscribe | [`ControlRequest`], [`ControlResponse`] + [`RelayTag`] | `sim-gateway`s, carrying `control` between hosts |
 
 pub mod codes;
+pub mod csv_file;
 pub mod decode;
 pub mod layout;
 #[cfg(feature = "model")]

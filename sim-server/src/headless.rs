@@ -6,9 +6,9 @@ use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use sim_core::records;
 use sim_core::{fit_decay_rate, Metrics, Peers, Prediction, World};
+use sim_protocol::csv_file::CsvFile;
 use std::fmt::Write as _;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
 /// Flags of `sim-server run`.
@@ -28,33 +28,6 @@ pub struct RunArgs {
     /// Never draw a progress bar.
     #[arg(long)]
     quiet: bool,
-}
-
-struct Sink {
-    file: std::io::BufWriter<std::fs::File>,
-    path: PathBuf,
-    buf: String,
-}
-
-impl Sink {
-    fn create(path: &Path, header: &str, flag: &str) -> Result<Self> {
-        let file = crate::output::create_file(flag, path)?;
-        let mut sink = Sink { file: std::io::BufWriter::new(file), path: path.to_path_buf(), buf: String::new() };
-        sink.buf.push_str(header);
-        sink.buf.push('\n');
-        Ok(sink)
-    }
-
-    fn flush_buf(&mut self) -> Result<()> {
-        self.file.write_all(self.buf.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
-        self.buf.clear();
-        Ok(())
-    }
-
-    fn finish(mut self) -> Result<()> {
-        self.flush_buf()?;
-        self.file.flush().with_context(|| format!("writing {}", self.path.display()))
-    }
 }
 
 /// Runs the scenario to `until` and prints the summary.
@@ -100,8 +73,9 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
     if sc.until_step < start {
         bail!("--until: the run resumes at step {start} (t = {}), after the end time", world.time());
     }
-    let sink = |path: &Option<PathBuf>, header: &str, flag| {
-        path.as_ref().filter(|_| writes).map(|p| Sink::create(p, header, flag)).transpose()
+    let sink = |path: &Option<PathBuf>, header: &str, flag: &str| {
+        let create = |p: &PathBuf| CsvFile::create(p, header).with_context(|| flag.to_string());
+        path.as_ref().filter(|_| writes).map(create).transpose()
     };
     let mut metrics = sink(&args.metrics, &records::metrics_header(), "--metrics")?;
     let mut states = sink(&args.states, records::STATES_HEADER, "--states")?;
@@ -119,17 +93,11 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
         let m = world.metrics();
         samples.push((t, m.d));
         if let Some(sink) = metrics.as_mut() {
-            records::write_metrics_row(&mut sink.buf, step, t, &m);
-            if sink.buf.len() > 1 << 16 {
-                sink.flush_buf()?;
-            }
+            sink.append(|rows| records::write_metrics_row(rows, step, t, &m))?;
         }
         let whole = if gather { world.gather_state() } else { None };
         if let (Some(sink), Some(whole)) = (states.as_mut(), whole) {
-            records::write_state_rows(&mut sink.buf, step, t, &whole);
-            if sink.buf.len() > 1 << 16 {
-                sink.flush_buf()?;
-            }
+            sink.append(|rows| records::write_state_rows(rows, step, t, &whole))?;
         }
         Ok(m)
     };
@@ -150,11 +118,8 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
     }
     let wall = clock.elapsed().as_secs_f64();
     progress.finish();
-    if let Some(sink) = metrics {
-        sink.finish()?;
-    }
-    if let Some(sink) = states {
-        sink.finish()?;
+    for sink in [metrics, states].iter_mut().flatten() {
+        sink.flush()?;
     }
 
     let [t0, t1] = sc.fit_window;

@@ -3,11 +3,11 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use sim_client::sim_protocol::csv_file::CsvFile;
 use sim_client::{lost, model_spec};
 use sim_core::{fit_decay_rate, records, Metrics, Prediction};
 use sim_tools::viewer::{parse_address, LiveFrames, RecordFrames, Viewer};
 use sim_tools::{ConnectArgs, LockstepArgs};
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -136,25 +136,6 @@ fn finish_viewer(viewer: Option<Viewer>, end: &str) -> Result<Option<String>> {
     }))
 }
 
-struct Recorder {
-    out: std::io::BufWriter<std::fs::File>,
-    path: PathBuf,
-    buf: String,
-}
-
-impl Recorder {
-    fn create(path: &PathBuf, header: &str) -> Result<Self> {
-        let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-        Ok(Recorder { out: std::io::BufWriter::new(file), path: path.clone(), buf: format!("{header}\n") })
-    }
-
-    fn flush(&mut self) -> Result<()> {
-        self.out.write_all(self.buf.as_bytes()).with_context(|| format!("writing {}", self.path.display()))?;
-        self.buf.clear();
-        self.out.flush().with_context(|| format!("writing {}", self.path.display()))
-    }
-}
-
 fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
     // Ctrl-C, SIGTERM or a closed terminal end it cleanly; Ctrl-Z and `fg` only pause it.
@@ -172,8 +153,9 @@ fn run() -> Result<ExitCode> {
         return summaries(&cli, conn, &spec, (t0, t1));
     }
     let every = ((cli.every / info.dt).round() as u64).max(1);
-    let mut metrics = cli.metrics.as_ref().map(|p| Recorder::create(p, &records::metrics_header())).transpose()?;
-    let mut states = cli.states.as_ref().map(|p| Recorder::create(p, records::STATES_HEADER)).transpose()?;
+    let csv = |path: &Option<PathBuf>, header: &str| path.as_ref().map(|p| CsvFile::create(p, header)).transpose();
+    let mut metrics = csv(&cli.metrics, &records::metrics_header())?;
+    let mut states = csv(&cli.states, records::STATES_HEADER)?;
     let mut viewer = viewer(&cli, &info)?;
     if viewer.is_some() {
         conn.observe_acks();
@@ -210,7 +192,7 @@ fn run() -> Result<ExitCode> {
                 let mut saved = Vec::new();
                 for r in [metrics.as_mut(), states.as_mut()].into_iter().flatten() {
                     r.flush()?;
-                    saved.push(r.path.display().to_string());
+                    saved.push(r.path().display().to_string());
                 }
                 let closed = finish_viewer(viewer.take(), &e.to_string());
                 let mut err = anyhow::Error::new(e);
@@ -237,10 +219,10 @@ fn run() -> Result<ExitCode> {
         newest = Some((h.step, h.t, m));
         if h.step % every == 0 || snap.finished() {
             if let Some(r) = metrics.as_mut() {
-                records::write_metrics_row(&mut r.buf, h.step, h.t, &m);
+                r.append(|rows| records::write_metrics_row(rows, h.step, h.t, &m))?;
             }
             if let Some(r) = states.as_mut() {
-                records::write_state_rows(&mut r.buf, h.step, h.t, &state);
+                r.append(|rows| records::write_state_rows(rows, h.step, h.t, &state))?;
             }
         }
         if cli.lockstep.lockstep && !snap.finished() {
