@@ -270,6 +270,12 @@ impl Default for RunInfo {
 }
 
 impl RunInfo {
+    /// The time of step `step`: `t = step · dt`, the product the server's world computes
+    /// (never a sum of dt's), so that a client's law at this t gives the server's inputs.
+    pub fn time_of(&self, step: u64) -> f64 {
+        step as f64 * self.dt
+    }
+
     /// The scenario name as text.
     pub fn scenario(&self) -> String {
         crate::decode_text_lossy(&self.scenario)

@@ -54,17 +54,16 @@ struct Cli {
 const MAX_AHEAD: u64 = (sim_protocol::COMMAND_QUEUE / 2) as u64;
 
 enum Law {
-    Periodic(f64),
-    Constant([f64; 3]),
+    /// One of the model's own target laws (periodic or constant): the server's code, so the
+    /// same inputs on every CPU (the pure-Rust libm).
+    Target(sim_core::TargetLaw),
     Schedule(Vec<(f64, [f64; 3])>),
 }
 
 impl Law {
     fn at(&self, t: f64) -> [f64; 3] {
         match self {
-            // The pure-Rust libm, as the server's own law: the same inputs on every CPU.
-            Law::Periodic(a) => [a * sim_core::det_math::cos(t), a * sim_core::det_math::sin(t), *a],
-            Law::Constant(u) => *u,
+            Law::Target(law) => law.input(t, &sim_core::Vec3::zeros()).into(),
             Law::Schedule(rows) => {
                 let i = rows.partition_point(|(t0, _)| *t0 <= t);
                 rows[i.saturating_sub(1)].1
@@ -113,8 +112,11 @@ fn run() -> Result<ExitCode> {
     sim_client::sim_protocol::signals::install(true);
     let mut conn = cli.connect.connect(cli.id)?;
     let law = match cli.law.as_str() {
-        "paper" => Law::Periodic(cli.a.unwrap_or(conn.info().target_a)),
-        "constant" => Law::Constant(triple(cli.u.as_deref().context("--law constant needs --u ux,uy,uz")?, "--u")?),
+        "paper" => Law::Target(sim_core::TargetLaw::Periodic { a: cli.a.unwrap_or(conn.info().target_a) }),
+        "constant" => {
+            let u = triple(cli.u.as_deref().context("--law constant needs --u ux,uy,uz")?, "--u")?;
+            Law::Target(sim_core::TargetLaw::Constant(u.into()))
+        }
         "schedule" => {
             Law::Schedule(read_schedule(cli.schedule.as_ref().context("--law schedule needs --schedule FILE")?)?)
         }
@@ -129,7 +131,7 @@ fn run() -> Result<ExitCode> {
     if cli.ahead > MAX_AHEAD {
         bail!("--ahead {}: at most {MAX_AHEAD} (the server's command queue holds {})", cli.ahead, 2 * MAX_AHEAD);
     }
-    let dt = conn.info().dt;
+    let info = *conn.info();
     let mut epoch = None;
     // The last step an input was sent for (in this epoch).
     let mut sent_through: Option<u64> = None;
@@ -148,10 +150,10 @@ fn run() -> Result<ExitCode> {
         if finished || cli.until.is_some_and(|t| h.t >= t) {
             break;
         }
-        // t = step·dt exactly as the server computes it, so every input is that of B = 0.
+        // t of a step exactly as the server computes it, so every input is that of B = 0.
         let from = sent_through.map_or(h.step, |s| (s + 1).max(h.step));
         for step in from..=h.step + cli.ahead {
-            conn.send_input(step, law.at(step as f64 * dt)).map_err(lost)?;
+            conn.send_input(step, law.at(info.time_of(step))).map_err(lost)?;
             sent += 1;
         }
         sent_through = Some(h.step + cli.ahead);
