@@ -15,7 +15,7 @@
 use hdrhistogram::Histogram;
 use sim_client::sim_protocol::iceoryx2::prelude::*;
 use sim_client::sim_protocol::WaitStrategy;
-use sim_client::{Connection, Policy};
+use sim_client::{Connection, TimeoutPolicy};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -156,7 +156,7 @@ fn lockstep(rounds: usize, wait: WaitStrategy) -> Histogram<u64> {
     let mut child = KillOnDrop(child);
     let mut conn = Connection::connect("bench", Some(&prefix), 9, Duration::from_secs(10)).unwrap();
     conn.set_wait(wait);
-    conn.join(Duration::from_secs(5), Policy::Abort).unwrap();
+    conn.join(Duration::from_secs(5), TimeoutPolicy::Abort).unwrap();
     let mut h = histogram();
     let mut previous: Option<Instant> = None;
     for i in 0..rounds + 200 {

@@ -8,7 +8,7 @@
 pub mod viewer;
 
 use sim_client::sim_protocol::{self, WaitStrategy};
-use sim_client::{ClientError, Connection, Policy};
+use sim_client::{ClientError, Connection, TimeoutPolicy};
 use std::time::Duration;
 
 /// The end of every client binary's `main`: the exit code of `result`, or the error printed
@@ -89,8 +89,8 @@ pub struct LockstepArgs {
     #[arg(long, default_value_t = 2000, value_name = "MS")]
     pub deadline_ms: u64,
     /// What the server does when the deadline passes: hold, pause, evict or abort.
-    #[arg(long, default_value = "evict", value_parser = |s: &str| Policy::from_name(s).ok_or(format!("policy `{s}`: use hold, pause, evict or abort")))]
-    pub policy: Policy,
+    #[arg(long, default_value = "evict", value_parser = |s: &str| TimeoutPolicy::from_name(s).ok_or(format!("policy `{s}`: use hold, pause, evict or abort")))]
+    pub policy: TimeoutPolicy,
 }
 
 impl LockstepArgs {

@@ -9,7 +9,7 @@
 //! [PREFIX]]`).
 
 use sim_client::sim_protocol::AckStatus;
-use sim_client::{ClientError, Connection, Policy};
+use sim_client::{ClientError, Connection, TimeoutPolicy};
 use std::time::Duration;
 
 fn main() -> Result<(), ClientError> {
@@ -17,7 +17,7 @@ fn main() -> Result<(), ClientError> {
     let (instance, prefix) = (args.get(1).map_or("default", |s| s), args.get(2).map(|s| s.as_str()));
     let mut conn = Connection::connect(instance, prefix, 42, Duration::from_secs(5))?;
     // Lockstep: the server waits up to 500 ms for this client's input each step.
-    conn.join(Duration::from_millis(500), Policy::Evict)?;
+    conn.join(Duration::from_millis(500), TimeoutPolicy::Evict)?;
     for _ in 0..1000 {
         let (step, mean) = {
             let snap = conn.next_snapshot_view(Duration::from_secs(2))?;

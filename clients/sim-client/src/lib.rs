@@ -7,11 +7,11 @@
 //! reported in bounded time, never waited on forever.
 //!
 //! ```no_run
-//! use sim_client::{Connection, Policy};
+//! use sim_client::{Connection, TimeoutPolicy};
 //! use std::time::Duration;
 //! # fn main() -> Result<(), sim_client::ClientError> {
 //! let mut conn = Connection::connect("default", None, 7, Duration::from_secs(5))?;
-//! conn.join(Duration::from_millis(500), Policy::Evict)?;        // drive the server in lockstep
+//! conn.join(Duration::from_millis(500), TimeoutPolicy::Evict)?;        // drive the server in lockstep
 //! for _ in 0..100 {
 //!     let snap = conn.next_snapshot_view(Duration::from_secs(2))?; // snapshot k, in place
 //!     let step = snap.header().step;
@@ -47,7 +47,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 pub use sim_protocol;
-pub use sim_protocol::TimeoutPolicy as Policy;
+pub use sim_protocol::TimeoutPolicy;
 
 /// What can go wrong talking to a server.
 #[derive(Debug, Error)]
@@ -701,7 +701,7 @@ impl Connection {
 
     /// Joins lockstep: the server then waits for this client's command (or "done") every step.
     /// A connection without an id gets one from the server (see [`Connection::client_id`]).
-    pub fn join(&mut self, deadline: Duration, policy: Policy) -> Result<ControlResponse, ClientError> {
+    pub fn join(&mut self, deadline: Duration, policy: TimeoutPolicy) -> Result<ControlResponse, ClientError> {
         let deadline_ms = deadline.as_millis().max(1) as u64;
         let mut req = ControlRequest::new(ControlKind::Join)
             .with_arg(deadline_ms)

@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use hdrhistogram::Histogram;
 use sim_client::sim_protocol::{self, monotonic_ns, outln};
-use sim_client::Policy;
+use sim_client::TimeoutPolicy;
 use sim_tools::ConnectArgs;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -66,7 +66,7 @@ fn run() -> Result<ExitCode> {
     }
     let external = conn.external_target();
     let a = info.target_a;
-    conn.join(Duration::from_secs(5), Policy::Evict)?;
+    conn.join(Duration::from_secs(5), TimeoutPolicy::Evict)?;
     let (mut snapshot, mut ack, mut round_trip) = (histogram(), histogram(), histogram());
     let timeout = cli.connect.timeout();
     let warmup = 100;
