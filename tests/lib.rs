@@ -73,7 +73,9 @@ pub fn unique_prefix(test: &str) -> String {
     format!("st_{test}_{}_", std::process::id())
 }
 
-/// A child process that is killed and reaped on drop (on every exit path of a test).
+/// A child process that is killed and reaped on drop (on every exit path of a test). At once,
+/// with SIGKILL: unlike `sim-demo`'s children, which are asked to stop first, a test's leftover
+/// process is not waited for, and what a killed one leaves behind is for the server to clean up.
 pub struct ChildGuard {
     /// The child.
     pub child: std::process::Child,

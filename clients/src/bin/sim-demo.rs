@@ -50,13 +50,15 @@ struct Cli {
 }
 
 /// A child that is stopped and reaped unless it exited by itself: SIGINT, then SIGTERM, then
-/// SIGKILL, each given a bounded time, so that it releases its ports and files first.
-struct Guard(Child, &'static str);
+/// SIGKILL, each given a bounded time, so that it releases its ports and files first. (The
+/// end-to-end tests' `ChildGuard` kills at once instead: a failed test must not wait seconds per
+/// child, and the cleanup of a dead process's resources is among what they test.)
+struct GracefulChild(Child, &'static str);
 
 /// How long a child is given to end after each of SIGINT and SIGTERM.
 const GRACE: Duration = Duration::from_secs(3);
 
-impl Guard {
+impl GracefulChild {
     /// Whether the child ended within `limit`.
     fn ended_within(&mut self, limit: Duration) -> bool {
         let start = Instant::now();
@@ -87,7 +89,7 @@ impl Guard {
     }
 }
 
-impl Drop for Guard {
+impl Drop for GracefulChild {
     fn drop(&mut self) {
         self.stop();
         let _ = self.0.wait();
@@ -103,13 +105,13 @@ fn sibling(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// Starts `cmd` as the child `name`, stopped and reaped when its guard drops.
-fn start(name: &'static str, cmd: &mut Command) -> Result<Guard> {
-    Ok(Guard(cmd.spawn().with_context(|| format!("cannot start {name}"))?, name))
+/// Starts `cmd` as the child `name`, stopped and reaped when it is dropped.
+fn start(name: &'static str, cmd: &mut Command) -> Result<GracefulChild> {
+    Ok(GracefulChild(cmd.spawn().with_context(|| format!("cannot start {name}"))?, name))
 }
 
 /// Starts `name`, its stderr into `log` (its stdout too unless `show` is set).
-fn spawn(name: &'static str, args: &[&str], log: &Path, show: bool) -> Result<Guard> {
+fn spawn(name: &'static str, args: &[&str], log: &Path, show: bool) -> Result<GracefulChild> {
     let mut cmd = Command::new(sibling(name)?);
     cmd.args(args);
     cmd.stderr(std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?);
@@ -127,7 +129,7 @@ fn log_note(log: Option<&Path>) -> String {
 /// Waits for the child to exit by itself and returns its status; a Ctrl-C (of this process or
 /// of the terminal's whole process group, which reaches the child too) is
 /// [`ClientError::Terminated`].
-fn wait_status(guard: &mut Guard, limit: Duration, log: Option<&Path>) -> Result<ExitStatus> {
+fn wait_status(guard: &mut GracefulChild, limit: Duration, log: Option<&Path>) -> Result<ExitStatus> {
     use std::os::unix::process::ExitStatusExt;
     let start = Instant::now();
     loop {
@@ -149,7 +151,7 @@ fn wait_status(guard: &mut Guard, limit: Duration, log: Option<&Path>) -> Result
 }
 
 /// [`wait_status`] for a child that must succeed.
-fn wait(guard: &mut Guard, limit: Duration, log: Option<&Path>) -> Result<()> {
+fn wait(guard: &mut GracefulChild, limit: Duration, log: Option<&Path>) -> Result<()> {
     let status = wait_status(guard, limit, log)?;
     if !status.success() {
         bail!("{} failed ({status}){}", guard.1, log_note(log));
