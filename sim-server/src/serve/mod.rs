@@ -446,9 +446,13 @@ impl Io<'_> {
         wait
     }
 
+    /// Logs and journals a note, and flushes the journal: notes are rare (a request, a
+    /// participant come or gone), and whoever reads the journal during the run (`tail -f`, a
+    /// test that saw the status change) finds the event there once the server has acted on it.
     fn note(&mut self, step: u64, text: &str) {
         info!(step, "{text}");
         self.journal_line(format_args!("note {step} {text}"));
+        self.journal_with(|j| j.flush());
     }
 
     fn journal_line(&mut self, line: std::fmt::Arguments<'_>) {
