@@ -112,7 +112,7 @@ mod tests {
                     set.push("random.n=50".into());
                 }
                 let Ok(sc) = Scenario::parse(text, &set, None) else { continue };
-                let spec = sc.model.spec();
+                let spec = sc.model().spec();
                 let a = match spec.target_law {
                     TargetLaw::Periodic { a } => a,
                     _ => 0.75,

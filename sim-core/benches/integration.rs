@@ -19,9 +19,8 @@ fn world(n: usize, threads: usize, extra: &[&str]) -> World {
 fn world_on(n: usize, threads: usize, extra: &[&str], schedule: Schedule) -> World {
     let mut o = vec![format!("random.n={n}")];
     o.extend(extra.iter().map(|s| s.to_string()));
-    let mut sc = Scenario::parse(scenario::builtin("large-random").expect("built-in"), &o, None).expect("valid");
-    sc.step.threads = threads;
-    sc.step.schedule = schedule;
+    let sc = Scenario::parse(scenario::builtin("large-random").expect("built-in"), &o, None).expect("valid");
+    let sc = sc.with_execution(threads, None, schedule).expect("valid");
     let mut w = sc.world().expect("world");
     w.step();
     w

@@ -305,7 +305,7 @@ mod tests {
         for (c_q, c_p, sigma) in [(5.0, 0.1, 1.0), (4.0, 4.0, 1.0), (1.0, 8.0, 2.0), (0.5, 1.0, 0.25)] {
             let mut spec = crate::Scenario::parse(crate::scenario::builtin("paper-complete-exact").unwrap(), &[], None)
                 .unwrap()
-                .model
+                .model()
                 .spec()
                 .clone();
             (spec.c_q, spec.c_p, spec.sigma) = (c_q, c_p, sigma);

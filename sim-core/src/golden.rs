@@ -226,7 +226,7 @@ impl Entry {
         })?;
         let sc = Scenario::parse(text, &self.set, None)
             .map_err(|source| GoldenError::Scenario { entry: self.name.clone(), source })?;
-        if !self.inputs.is_empty() && sc.model.spec().target_law != TargetLaw::External {
+        if !self.inputs.is_empty() && sc.model().spec().target_law != TargetLaw::External {
             return Err(GoldenError::Invalid {
                 entry: self.name.clone(),
                 reason: "inputs need `target_law=external` in set".into(),
@@ -247,9 +247,11 @@ impl Entry {
     }
 
     fn run_with(&self, on: RunOn, peers: Option<std::sync::Arc<dyn crate::Peers>>) -> Result<Vec<u64>, GoldenError> {
-        let mut sc = self.scenario()?;
-        sc.step.threads = on.threads;
-        sc.step.vector_unit = on.unit;
+        let sc = self.scenario()?;
+        let schedule = sc.step_config().schedule;
+        let sc = sc
+            .with_execution(on.threads, on.unit, schedule)
+            .map_err(|source| GoldenError::Scenario { entry: self.name.clone(), source })?;
         let world = match peers {
             Some(peers) => sc.world_part(peers),
             None => sc.world(),

@@ -3,10 +3,12 @@
 
 use crate::geometry::Vec3;
 use crate::init::{SplitMix64, DRAWS_PER_BODY};
+use crate::integration::Schedule;
 use crate::model::{chunk_for, ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
+use crate::simd::VectorUnit;
 use crate::split::Part;
 use crate::state::{Body, InitialMode, State, StateError};
-use crate::world::{StepConfig, World, WorldError};
+use crate::world::{check_config, StepConfig, World, WorldError};
 use serde::Deserialize;
 use std::ops::Range;
 use thiserror::Error;
@@ -222,6 +224,9 @@ pub enum ScenarioError {
     /// Bad run settings.
     #[error(transparent)]
     World(#[from] WorldError),
+    /// No worker thread ([`Scenario::with_execution`]).
+    #[error("a run needs at least 1 worker thread")]
+    Threads,
     /// More agents than the memory the caller allows can hold.
     #[error("{n} agents need about {} of memory, and {} is available: use fewer agents (random.n or [data])", gib(*needed), gib(*available))]
     TooLarge {
@@ -310,30 +315,26 @@ pub fn gather_estimate(n: u64) -> u64 {
     n.saturating_mul(GATHER_BYTES_PER_AGENT)
 }
 
-/// A validated scenario: everything a run needs, nothing read from raw keys afterwards.
+/// A validated scenario: everything a run needs, nothing read from raw keys afterwards. It is
+/// parsed once ([`Scenario::parse`] and its kin) and sealed: its fields are read through
+/// accessors, and the one change a caller may make, how the run is executed
+/// ([`Scenario::with_execution`]), is checked again, so that a scenario that exists is a
+/// validated one.
 #[derive(Debug, Clone)]
 pub struct Scenario {
-    /// The file after overrides, for the record.
-    pub file: ScenarioFile,
-    /// The canonical TOML text of `file` (journals store it).
-    pub toml: String,
-    /// The validated model.
-    pub model: Model,
-    /// The initial state (treated per `initial`); of a scenario parsed for one part of a split
-    /// run ([`Scenario::parse_part`]), the target and that part's agents only.
-    pub initial: State,
-    /// The part of a split run whose agents `initial` holds, if it was parsed for one.
-    pub part: Option<Part>,
-    /// The step at which the run starts (non-zero when resumed from a states CSV).
-    pub start_step: u64,
-    /// Integration settings.
-    pub step: StepConfig,
-    /// The last step of a headless run.
-    pub until_step: u64,
-    /// Steps between output rows.
-    pub every_steps: u64,
-    /// The decay-fit window.
-    pub fit_window: [f64; 2],
+    /// The file after overrides.
+    file: ScenarioFile,
+    /// The canonical TOML text of `file`.
+    toml: String,
+    model: Model,
+    /// Of a scenario parsed for one part of a split run, the target and that part's agents only.
+    initial: State,
+    part: Option<Part>,
+    start_step: u64,
+    step: StepConfig,
+    until_step: u64,
+    every_steps: u64,
+    fit_window: [f64; 2],
 }
 
 /// Initial data from elsewhere (a states CSV) that replace the scenario's own.
@@ -643,6 +644,94 @@ impl Scenario {
         Ok(scenario)
     }
 
+    /// The scenario's short name (`name`).
+    pub fn name(&self) -> &str {
+        &self.file.name
+    }
+
+    /// What the scenario reproduces (`description`).
+    pub fn description(&self) -> &str {
+        &self.file.description
+    }
+
+    /// The canonical TOML text of the scenario after overrides (journals store it; parsed again
+    /// it gives the same scenario).
+    pub fn toml(&self) -> &str {
+        &self.toml
+    }
+
+    /// The validated model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The initial state (treated per `initial`); of a scenario parsed for one part of a split
+    /// run ([`Scenario::parse_part`]), the target and that part's agents only.
+    pub fn initial(&self) -> &State {
+        &self.initial
+    }
+
+    /// The part of a split run whose agents [`Scenario::initial`] holds, if it was parsed for one.
+    pub fn part(&self) -> Option<&Part> {
+        self.part.as_ref()
+    }
+
+    /// The step at which the run starts (non-zero when resumed from a states CSV).
+    pub fn start_step(&self) -> u64 {
+        self.start_step
+    }
+
+    /// The integration settings a world of this scenario is built with.
+    pub fn step_config(&self) -> StepConfig {
+        self.step
+    }
+
+    /// The end time of a headless run (`until`), as written.
+    pub fn until(&self) -> f64 {
+        self.file.until
+    }
+
+    /// The last step of a headless run (`until / dt`).
+    pub fn until_step(&self) -> u64 {
+        self.until_step
+    }
+
+    /// Steps between output rows (`every / dt`, at least 1).
+    pub fn every_steps(&self) -> u64 {
+        self.every_steps
+    }
+
+    /// The decay-fit window `[t0, t1]`.
+    pub fn fit_window(&self) -> [f64; 2] {
+        self.fit_window
+    }
+
+    /// The amplitude `a` of the periodic target law, also when the target is driven otherwise
+    /// (a client can drive that law).
+    pub fn target_amplitude(&self) -> f64 {
+        self.file.a
+    }
+
+    /// The same scenario executed on `threads` worker threads (1: serial), on `vector_unit`
+    /// (`None`: the CPU's best) and on `schedule`; none of them changes the bits. Checked as a
+    /// world checks them: at least one thread, a unit this CPU has
+    /// ([`WorldError::VectorUnit`]), a schedule the model can run
+    /// ([`WorldError::ScheduleNotForModel`]).
+    pub fn with_execution(
+        mut self,
+        threads: usize,
+        vector_unit: Option<VectorUnit>,
+        schedule: Schedule,
+    ) -> Result<Self, ScenarioError> {
+        if threads == 0 {
+            return Err(ScenarioError::Threads);
+        }
+        let step = StepConfig { threads, vector_unit, schedule, ..self.step };
+        check_config(&self.model, &step)?;
+        self.step = step;
+        Ok(self)
+    }
+
     /// A fresh world at the scenario's start (of the whole run: a scenario parsed for one part
     /// is refused, [`WorldError::WrongPart`]).
     pub fn world(&self) -> Result<World, WorldError> {
@@ -907,6 +996,19 @@ mod tests {
         let e = refusal(&["until=1e300"]);
         assert!(e.starts_with("until: 1e300 is"), "{e}");
         assert!(e.ends_with("is more than 2^53 steps of dt = 0.01"), "{e}");
+    }
+
+    #[test]
+    fn a_change_of_execution_is_checked_again_and_a_refused_one_is_not_made() {
+        let sc = parse(exact(), &[], None).unwrap();
+        assert_eq!(sc.clone().with_execution(0, None, Schedule::Auto).unwrap_err(), ScenarioError::Threads);
+        let flat = parse(builtin("flat-complete").unwrap(), &[], None).unwrap();
+        let e = flat.with_execution(1, None, Schedule::Streaming).unwrap_err();
+        assert_eq!(e, ScenarioError::World(WorldError::ScheduleNotForModel));
+        let sc = sc.with_execution(3, Some(VectorUnit::Baseline), Schedule::Stages).unwrap();
+        let c = sc.step_config();
+        assert_eq!((c.threads, c.vector_unit, c.schedule), (3, Some(VectorUnit::Baseline), Schedule::Stages));
+        assert_eq!(sc.world().unwrap().schedule(), Schedule::Stages);
     }
 
     fn recorded(q0: Vec3) -> ExternalInit {

@@ -503,8 +503,9 @@ pub(crate) mod tests {
 
     /// A scenario's initial state as a states file would give it.
     fn init_of(sc: &crate::Scenario) -> crate::scenario::ExternalInit {
-        let agents = (0..sc.initial.n()).map(|i| crate::Body { q: sc.initial.q().get(i), p: sc.initial.p().get(i) });
-        crate::scenario::ExternalInit { step: 0, target: *sc.initial.target(), agents: agents.collect() }
+        let agents =
+            (0..sc.initial().n()).map(|i| crate::Body { q: sc.initial().q().get(i), p: sc.initial().p().get(i) });
+        crate::scenario::ExternalInit { step: 0, target: *sc.initial().target(), agents: agents.collect() }
     }
 
     /// A scenario parsed for one part holds exactly the agents the whole scenario gives that
@@ -518,9 +519,9 @@ pub(crate) mod tests {
         let whole_init = Scenario::parse(random, &["random.n=2500".into()], None).unwrap();
         let init = || ExternalInit {
             step: 7,
-            target: *whole_init.initial.target(),
+            target: *whole_init.initial().target(),
             agents: (0..2500)
-                .map(|i| crate::Body { q: whole_init.initial.q().get(i), p: whole_init.initial.p().get(i) })
+                .map(|i| crate::Body { q: whole_init.initial().q().get(i), p: whole_init.initial().p().get(i) })
                 .collect(),
         };
         let cases: Vec<(&str, &str, Vec<String>, bool)> = vec![
@@ -535,15 +536,15 @@ pub(crate) mod tests {
             for parts in [1, 2, 3, 7] {
                 for index in 0..parts {
                     let sc = Scenario::parse_part(text, &set, with_init.then(init), u64::MAX, parts, index).unwrap();
-                    let part = Part::of(whole.model.n(), parts, index);
-                    assert_eq!(sc.part.as_ref(), Some(&part), "{what}");
+                    let part = Part::of(whole.model().n(), parts, index);
+                    assert_eq!(sc.part(), Some(&part), "{what}");
                     assert_eq!(
-                        sc.initial,
-                        whole.initial.with_agents(part.agents.clone()),
+                        *sc.initial(),
+                        whole.initial().with_agents(part.agents.clone()),
                         "{what}: part {index} of {parts}"
                     );
-                    assert_eq!(sc.model.spec(), whole.model.spec(), "{what}");
-                    assert_eq!(sc.start_step, whole.start_step);
+                    assert_eq!(sc.model().spec(), whole.model().spec(), "{what}");
+                    assert_eq!(sc.start_step(), whole.start_step());
                 }
             }
         }
@@ -595,7 +596,7 @@ pub(crate) mod tests {
         // The whole run's estimate, and the exchange's buffer beside it.
         assert!(Scenario::parse_part(text, &pairwise, None, all, 3, 1).is_err());
         let sc = Scenario::parse_part(text, &pairwise, None, 2 * all, 3, 1).unwrap();
-        assert_eq!(sc.initial, Scenario::parse(text, &pairwise, None).unwrap().initial);
+        assert_eq!(sc.initial(), Scenario::parse(text, &pairwise, None).unwrap().initial());
     }
 
     /// Every entry of the golden manifest gives its hashes on 2 and 3 parts.
@@ -675,9 +676,9 @@ pub(crate) mod tests {
         let (mut split_ones, mut whole_state_parts) = (0, 0);
         for (name, text, set, runs) in &cases {
             for &(schedule, hashing) in runs {
-                let mut sc = Scenario::parse(text, set, None).unwrap_or_else(|e| panic!("{name}: {e}"));
-                sc.step.schedule = schedule;
-                let Ok(mut whole) = sc.world() else { continue }; // streaming: a model it does not fit
+                let sc = Scenario::parse(text, set, None).unwrap_or_else(|e| panic!("{name}: {e}"));
+                let Ok(sc) = sc.with_execution(1, None, schedule) else { continue }; // streaming: a model it does not fit
+                let mut whole = sc.world().unwrap_or_else(|e| panic!("{name}: {e}"));
                 whole.hash_every_step(hashing);
                 let expect = trace(&mut whole, 12, 4);
                 for parts in 1..=5 {
@@ -700,10 +701,10 @@ pub(crate) mod tests {
                     for (r, t) in traces.into_iter().enumerate() {
                         let (t, part) = t.unwrap_or_else(|e| panic!("{name}: {e}"));
                         split_ones += 1;
-                        assert_eq!(part, Part::of_model(&sc.model, parts, r));
-                        let whole_state = sc.model.chunk() != CHUNK;
+                        assert_eq!(part, Part::of_model(sc.model(), parts, r));
+                        let whole_state = sc.model().chunk() != CHUNK;
                         assert_eq!(part.whole_state, whole_state);
-                        assert_eq!(part.held, if whole_state { 0..sc.model.n() } else { part.agents.clone() });
+                        assert_eq!(part.held, if whole_state { 0..sc.model().n() } else { part.agents.clone() });
                         whole_state_parts += usize::from(whole_state);
                         for (s, (got, want)) in t.iter().zip(&expect).enumerate() {
                             assert_eq!(got.0, want.0, "{name}: hash at step {s}, part {r} of {parts}");

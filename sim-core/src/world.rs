@@ -116,6 +116,25 @@ fn check_state(model: &Model, state: &State, held: usize) -> Result<(), WorldErr
     Ok(())
 }
 
+/// The checks the integration settings pass against the model before a world is built with
+/// them (beside the worker threads, which only starting them can check): dt, projection, the
+/// schedule and the vector unit.
+pub(crate) fn check_config(model: &Model, config: &StepConfig) -> Result<(), WorldError> {
+    if !(config.dt.is_finite() && config.dt > 0.0) {
+        return Err(WorldError::InvalidTimeStep { dt: config.dt });
+    }
+    if model.spec().geometry != Geometry::Sphere && config.projection {
+        return Err(WorldError::ProjectionOnFlat);
+    }
+    if config.schedule == Schedule::Streaming && !model.is_local_sphere() {
+        return Err(WorldError::ScheduleNotForModel);
+    }
+    if let Some(unit) = config.vector_unit {
+        unit.check()?;
+    }
+    Ok(())
+}
+
 /// The simulation: `t = step · dt`, never accumulated.
 #[derive(Debug)]
 pub struct World {
@@ -163,15 +182,10 @@ impl World {
         step: u64,
         peers: Option<std::sync::Arc<dyn Peers>>,
     ) -> Result<Self, WorldError> {
-        if !(config.dt.is_finite() && config.dt > 0.0) {
-            return Err(WorldError::InvalidTimeStep { dt: config.dt });
-        }
+        check_config(&model, &config)?;
         let held = peers.as_ref().map_or(model.n(), |p| Part::of_model(&model, p.parts(), p.part()).held.len());
         check_state(&model, &state, held)?;
         check_step(step)?;
-        if model.spec().geometry != Geometry::Sphere && config.projection {
-            return Err(WorldError::ProjectionOnFlat);
-        }
         let mut rk4 = Rk4::with_schedule(&model, config.schedule, held).ok_or(WorldError::ScheduleNotForModel)?;
         let mut exec = Exec::with_threads(config.threads)?;
         if let Some(unit) = config.vector_unit {
@@ -429,7 +443,7 @@ mod tests {
         assert_eq!((w.state().clone(), w.step_index()), before, "nothing changed");
         assert!(w.restore(w.state().clone(), MAX_STEP - 1, Vec3::zeros()).is_ok());
         let sc = crate::Scenario::parse(crate::scenario::builtin("paper-complete-exact").unwrap(), &[], None).unwrap();
-        let err = World::at_step(sc.model.clone(), w.state().clone(), sc.step, MAX_STEP).unwrap_err();
+        let err = World::at_step(sc.model().clone(), w.state().clone(), sc.step_config(), MAX_STEP).unwrap_err();
         assert!(err.to_string().contains("2^53"), "{err}");
     }
 

@@ -42,8 +42,8 @@ fn stepping_allocates_nothing_on_any_path() {
     }
     // The streaming schedule.
     let text = sim_core::scenario::builtin("paper-complete-exact").unwrap();
-    let mut sc = sim_core::Scenario::parse(text, &[], None).unwrap();
-    sc.step.schedule = sim_core::Schedule::Streaming;
+    let sc = sim_core::Scenario::parse(text, &[], None).unwrap();
+    let sc = sc.with_execution(1, None, sim_core::Schedule::Streaming).unwrap();
     let mut world = sc.world().unwrap();
     world.step();
     let before = ALLOCATIONS.load(Ordering::SeqCst);
@@ -52,8 +52,8 @@ fn stepping_allocates_nothing_on_any_path() {
     assert_eq!(after, before, "streaming: {} allocations in 100 steps", after - before);
     // The parallel path: several chunks on a team of threads, plus the state hash.
     let text = sim_core::scenario::builtin("large-random").unwrap();
-    let mut sc = sim_core::Scenario::parse(text, &["random.n=5000".to_string()], None).unwrap();
-    sc.step.threads = 2;
+    let sc = sim_core::Scenario::parse(text, &["random.n=5000".to_string()], None).unwrap();
+    let sc = sc.with_execution(2, None, sim_core::Schedule::Auto).unwrap();
     let mut world = sc.world().unwrap();
     // Warm up through both of a worker's waits: spinning between steps, and asleep after a
     // pause (a thread's first sleep sets up what it parks on, once; under load the first one

@@ -18,8 +18,8 @@ fn samples(sc: &Scenario) -> Vec<(f64, Metrics)> {
     let mut world = sc.world().unwrap();
     let spec = world.model().spec().clone();
     let mut out = vec![(world.time(), Metrics::of(&spec, world.state()))];
-    while world.step_index() < sc.until_step {
-        world.step_n(sc.every_steps.min(sc.until_step - world.step_index()));
+    while world.step_index() < sc.until_step() {
+        world.step_n(sc.every_steps().min(sc.until_step() - world.step_index()));
         out.push((world.time(), Metrics::of(&spec, world.state())));
     }
     out
@@ -37,7 +37,7 @@ fn rate(samples: &[(f64, Metrics)], t0: f64, t1: f64) -> f64 {
 fn exact_law_decays_at_the_predicted_rate_within_3_percent() {
     let sc = scenario("paper-complete-exact", &[]);
     let s = samples(&sc);
-    let predicted = Prediction::new(sc.model.spec(), s[0].1.energy).distance_rate;
+    let predicted = Prediction::new(sc.model().spec(), s[0].1.energy).distance_rate;
     assert!((predicted - 0.05).abs() < 1e-12, "mu/2 = c_p/2 for Fig 1/2, got {predicted}");
     let fitted = rate(&s, 40.0, 150.0);
     assert!((fitted / predicted - 1.0).abs() < 0.03, "fitted {fitted} vs predicted {predicted}");
@@ -114,10 +114,10 @@ fn rk4_is_fourth_order_on_a_great_circle() {
             "paper-complete-exact",
             &["target_law=constant", "u=[0.0, 0.0, 0.0]", &format!("dt={dt:?}"), "until=10.0", "every=10.0"],
         );
-        let q0 = sc.initial.target().q;
-        let p0 = sc.initial.target().p;
+        let q0 = sc.initial().target().q;
+        let p0 = sc.initial().target().p;
         let mut world = sc.world().unwrap();
-        world.step_n(sc.until_step);
+        world.step_n(sc.until_step());
         let w = p0.norm();
         let t = world.time();
         let exact = q0 * cos(w * t) + p0 * (sin(w * t) / w);
@@ -135,9 +135,9 @@ fn rk4_is_fourth_order_on_a_great_circle() {
 fn rk4_is_fourth_order_on_the_flat_target() {
     let error = |dt: f64| {
         let sc = scenario("flat-complete", &[&format!("dt={dt:?}"), "until=10.0", "every=10.0"]);
-        let (q0, p0) = (sc.initial.target().q, sc.initial.target().p);
+        let (q0, p0) = (sc.initial().target().q, sc.initial().target().p);
         let mut world = sc.world().unwrap();
-        world.step_n(sc.until_step);
+        world.step_n(sc.until_step());
         let (t, a) = (world.time(), 0.5);
         let exact = q0 + p0 * t + Vec3::new(1.0 - cos(t), t - sin(t), t * t / 2.0) * a;
         (world.state().target().q - exact).norm()
@@ -155,19 +155,19 @@ fn control_laws_are_tangent_and_differ_by_the_centrifugal_term() {
     let sc = scenario("paper-complete-exact", &[]);
     let accel = |law: &str| {
         let sc = scenario("paper-complete-exact", &[&format!("law={law}")]);
-        let mut spec: ModelSpec = sc.model.spec().clone();
+        let mut spec: ModelSpec = sc.model().spec().clone();
         spec.c_q = 0.0;
         spec.c_p = 0.0;
         spec.sigma = 0.0;
         let model = Model::new(spec).unwrap();
         let u = Vec3::new(0.5, 0.0, 0.5);
-        let dy = model.derivative(&u, &sc.initial);
+        let dy = model.derivative(&u, sc.initial());
         (dy.p().clone(), dy.target().p)
     };
     let (none, _) = accel("none");
     let (paper, _) = accel("paper");
     let (exact, _) = accel("exact");
-    let y = &sc.initial;
+    let y = sc.initial();
     let w = cross(&y.target().q, &y.target().p);
     for i in 0..y.n() {
         let q = y.q().get(i);
@@ -251,9 +251,9 @@ fn projection_keeps_bodies_on_the_sphere() {
 #[test]
 fn raw_initial_data_are_taken_verbatim_and_projected_data_are_admissible() {
     let raw = scenario("paper-complete-exact", &["initial=raw"]);
-    assert_eq!(raw.initial.target().q, Vec3::new(-0.6451, 0.6605, -0.3840));
+    assert_eq!(raw.initial().target().q, Vec3::new(-0.6451, 0.6605, -0.3840));
     let projected = scenario("paper-complete-exact", &[]);
-    for (q, p) in projected.initial.q().iter().zip(projected.initial.p()) {
+    for (q, p) in projected.initial().q().iter().zip(projected.initial().p()) {
         assert!((q.norm() - 1.0).abs() < 1e-15 && dot(&q, &p).abs() < 1e-15);
     }
 }
@@ -263,10 +263,10 @@ fn random_initial_data_are_admissible_and_seeded() {
     let a = scenario("large-random", &["random.n=500"]);
     let b = scenario("large-random", &["random.n=500"]);
     let c = scenario("large-random", &["random.n=500", "random.seed=7"]);
-    assert_eq!(a.initial, b.initial);
-    assert_ne!(a.initial.q(), c.initial.q());
-    assert_eq!(a.initial.n(), 500);
-    for (q, p) in a.initial.q().iter().zip(a.initial.p()) {
+    assert_eq!(a.initial(), b.initial());
+    assert_ne!(a.initial().q(), c.initial().q());
+    assert_eq!(a.initial().n(), 500);
+    for (q, p) in a.initial().q().iter().zip(a.initial().p()) {
         assert!((q.norm() - 1.0).abs() < 1e-14 && dot(&q, &p).abs() < 1e-14);
     }
 }
@@ -305,12 +305,12 @@ fn bad_initial_data_are_refused() {
     let e = State::new(target, vec![Vec3::zeros()], vec![Vec3::zeros()], InitialMode::Projected);
     assert!(e.unwrap_err().to_string().contains("zero vector"));
     let sc = scenario("paper-complete-exact", &[]);
-    let mut spec = sc.model.spec().clone();
+    let mut spec = sc.model().spec().clone();
     spec.n = 0;
     assert!(Model::new(spec).is_err());
     let e = World::new(
-        sc.model.clone(),
-        sc.initial.clone(),
+        sc.model().clone(),
+        sc.initial().clone(),
         sim_core::StepConfig {
             dt: -1.0,
             projection: false,

@@ -24,10 +24,7 @@ fn run_with(
     schedule: Schedule,
     steps: u64,
 ) -> (u64, sim_core::State) {
-    let mut sc = large_random(overrides);
-    sc.step.threads = threads;
-    sc.step.vector_unit = unit;
-    sc.step.schedule = schedule;
+    let sc = large_random(overrides).with_execution(threads, unit, schedule).unwrap();
     let mut world = sc.world().unwrap();
     assert_eq!(world.vector_unit(), unit.unwrap_or_else(VectorUnit::best));
     if schedule != Schedule::Auto {
@@ -104,9 +101,7 @@ fn the_streaming_schedule_gives_the_bits_of_the_stage_passes() {
 #[test]
 fn the_streaming_schedule_is_refused_where_agents_couple_otherwise() {
     for overrides in [vec!["kernel=cucker-smale"], vec!["psi=1.0"], vec!["model=flat", "law=target"]] {
-        let mut sc = large_random(&overrides);
-        sc.step.schedule = Schedule::Streaming;
-        let err = sc.world().unwrap_err().to_string();
+        let err = large_random(&overrides).with_execution(1, None, Schedule::Streaming).unwrap_err().to_string();
         assert!(err.contains("streaming schedule needs"), "{overrides:?}: {err}");
     }
 }
@@ -121,9 +116,7 @@ fn the_hash_computed_inside_the_step_is_the_state_hash() {
         (vec!["random.n=300", "kernel=cucker-smale"], Schedule::Stages, 2),
         (vec!["random.n=3000", "model=flat", "law=target"], Schedule::Stages, 3),
     ] {
-        let mut sc = large_random(&overrides);
-        sc.step.threads = threads;
-        sc.step.schedule = schedule;
+        let sc = large_random(&overrides).with_execution(threads, None, schedule).unwrap();
         let mut world = sc.world().unwrap();
         world.hash_every_step(true);
         for step in 0..5 {
@@ -152,8 +145,7 @@ fn the_positions_summed_in_a_steps_last_pass_are_the_next_steps_sum() {
         (vec!["random.n=3000", "model=flat", "law=target"], 3),
         (vec!["random.n=705", "psi=1.0", "k0=10.0"], 2), // chunks of 11, the last of 1
     ] {
-        let mut sc = large_random(&overrides);
-        sc.step.threads = threads;
+        let sc = large_random(&overrides).with_execution(threads, None, Schedule::Auto).unwrap();
         let mut carried = sc.world().unwrap();
         let mut afresh = sc.world().unwrap();
         carried.step_n(6);

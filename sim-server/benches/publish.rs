@@ -14,8 +14,8 @@ use std::hint::black_box;
 use std::time::Duration;
 
 fn world(n: usize, threads: usize) -> World {
-    let mut sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &[format!("random.n={n}")], None).unwrap();
-    sc.step.threads = threads;
+    let sc = Scenario::parse(scenario::builtin("large-random").unwrap(), &[format!("random.n={n}")], None).unwrap();
+    let sc = sc.with_execution(threads, None, sim_core::Schedule::Auto).unwrap();
     sc.world().unwrap()
 }
 

@@ -96,12 +96,13 @@ impl ScenarioArgs {
         if self.threads == 0 {
             anyhow::bail!("--threads must be at least 1");
         }
-        let mut sc = parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))?;
-        sc.step.threads = self.threads;
-        sc.step.vector_unit = VectorUnit::parse_choice(&self.vector_unit)
+        let sc = parse(&text, &overrides, init).with_context(|| format!("scenario `{}`", self.scenario))?;
+        let unit = VectorUnit::parse_choice(&self.vector_unit)
             .and_then(|u| u.map(VectorUnit::check).transpose())
             .context("--vector-unit")?;
-        sc.step.schedule = self.schedule;
+        let sc = sc
+            .with_execution(self.threads, unit, self.schedule)
+            .with_context(|| format!("scenario `{}` with --threads, --vector-unit, --schedule", self.scenario))?;
         Ok((sc, init_bytes))
     }
 }

@@ -81,8 +81,8 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
         Some((peers, memory)) => {
             let sc = args.scenario.load_part(&extra, peers.parts(), peers.part(), *memory)?;
             if peers.part() == 0 && args.states.is_some() {
-                let whole_state = sc.part.as_ref().is_some_and(|p| p.whole_state);
-                crate::memory::check_gather(sc.model.n(), sc.initial.n(), whole_state, *memory)?;
+                let whole_state = sc.part().is_some_and(|p| p.whole_state);
+                crate::memory::check_gather(sc.model().n(), sc.initial().n(), whole_state, *memory)?;
             }
             let world = sc.world_part(peers.clone())?;
             (sc, world)
@@ -97,7 +97,7 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
     // The part that writes (the only one of a run on one process).
     let writes = peers.as_ref().is_none_or(|p| p.part() == 0);
     let start = world.step_index();
-    if sc.until_step < start {
+    if sc.until_step() < start {
         bail!("--until: the run resumes at step {start} (t = {}), after the end time", world.time());
     }
     let sink = |path: &Option<PathBuf>, header: &str, flag| {
@@ -110,7 +110,7 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
     let initial = world.metrics();
     let prediction = Prediction::new(&spec, initial.energy);
     let mut samples: Vec<(f64, f64)> = Vec::new();
-    let mut progress = Progress::new(sc.until_step - start, world.model().n(), args.quiet || !writes);
+    let mut progress = Progress::new(sc.until_step() - start, world.model().n(), args.quiet || !writes);
 
     // On a split run every part takes part in the metrics and the gathering of the states.
     let gather = args.states.is_some();
@@ -138,10 +138,10 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
     let clock = std::time::Instant::now();
     // The integration alone, for the throughput figure (outputs are timed in the wall time).
     let mut stepping = std::time::Duration::ZERO;
-    while world.step_index() < sc.until_step {
+    while world.step_index() < sc.until_step() {
         // Step to the next multiple of `every` (absolute, so resumed runs share the grid).
-        let next = ((world.step_index() / sc.every_steps) + 1) * sc.every_steps;
-        let target = next.min(sc.until_step);
+        let next = ((world.step_index() / sc.every_steps()) + 1) * sc.every_steps();
+        let target = next.min(sc.until_step());
         let steps = std::time::Instant::now();
         world.step_n(target - world.step_index());
         stepping += steps.elapsed();
@@ -157,7 +157,7 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
         sink.finish()?;
     }
 
-    let [t0, t1] = sc.fit_window;
+    let [t0, t1] = sc.fit_window();
     let fit = fit_decay_rate(samples.iter().copied(), t0, t1);
     // None: no sample in the window (a run that ends before it).
     let sup_d = samples.iter().filter(|(t, _)| *t >= t0 && *t <= t1).map(|(_, d)| *d).reduce(f64::max);
@@ -173,7 +173,7 @@ fn run_with(args: &RunArgs, split: Option<(Arc<dyn Peers>, u64)>) -> Result<()> 
         world.step_index() - start,
         stepping.as_secs_f64(),
         agent_steps / stepping.as_secs_f64(),
-        sc.step.threads,
+        sc.step_config().threads,
         world.vector_unit(),
         world.schedule(),
     )?;
@@ -198,7 +198,7 @@ fn summary(sc: &sim_core::Scenario, world: &World, p: &Prediction, m: &Measured)
     let _ = writeln!(
         s,
         "scenario        {} (model {}, law {}, N = {}, dt = {}, {})",
-        sc.file.name,
+        sc.name(),
         spec.geometry.name(),
         spec.law.name(),
         spec.n,
@@ -208,10 +208,10 @@ fn summary(sc: &sim_core::Scenario, world: &World, p: &Prediction, m: &Measured)
     let _ = writeln!(s, "steps           {} (t = {})", world.step_index(), world.time());
     let _ = writeln!(s, "final d         {:.6e}", last.d);
     let _ = writeln!(s, "final d_p       {:.6e}", last.d_p);
-    let [t0, t1] = sc.fit_window;
+    let [t0, t1] = sc.fit_window();
     // A window the run never reached: say so and what to change, not a fit of nothing.
     // A window the run reached but no output row fell in (rows every `every`): say that instead.
-    let started = sc.start_step as f64 * world.dt();
+    let started = sc.start_step() as f64 * world.dt();
     let empty = if started > t1 {
         format!("no samples: the run resumes at t = {started}, after the window t in [{t0}, {t1}]")
     } else if world.time() < t0 {
@@ -223,7 +223,7 @@ fn summary(sc: &sim_core::Scenario, world: &World, p: &Prediction, m: &Measured)
     } else {
         format!(
             "no samples: no output row (one every {} steps) falls in the window t in [{t0}, {t1}]; lower --every",
-            sc.every_steps
+            sc.every_steps()
         )
     };
     // With an acceleration-aware law (u_i = u_γ) the theory predicts complete rendezvous at the

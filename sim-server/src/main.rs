@@ -71,7 +71,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::List => {
             for (name, text) in sim_core::scenario::BUILTIN {
                 let description = sim_core::Scenario::parse(text, &[], None)
-                    .map(|s| s.file.description)
+                    .map(|s| s.description().to_string())
                     .unwrap_or_else(|e| format!("(invalid: {e})"));
                 sim_protocol::outln!("{name:30} {description}")?;
             }

@@ -230,7 +230,7 @@ mod tests {
     fn journal_text(dir: &Path, close: bool) -> String {
         let sc = scenario();
         let path = dir.join("j");
-        let mut w = JournalWriter::create(&path, &sc.toml, 1).unwrap();
+        let mut w = JournalWriter::create(&path, sc.toml(), 1).unwrap();
         let mut world = sc.world().unwrap();
         w.entry(&Entry::Init { step: 0 }).unwrap();
         w.entry(&Entry::Hash { step: 0, hash: world.state_hash() }).unwrap();
@@ -318,7 +318,7 @@ mod tests {
     fn restored_journal(d: &Path) -> (String, World, u64) {
         let sc = scenario();
         let path = d.join("j");
-        let mut w = JournalWriter::create(&path, &sc.toml, 1).unwrap();
+        let mut w = JournalWriter::create(&path, sc.toml(), 1).unwrap();
         let mut world = sc.world().unwrap();
         w.entry(&Entry::Init { step: 0 }).unwrap();
         world.step_n(5);

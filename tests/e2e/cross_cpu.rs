@@ -63,7 +63,7 @@ fn csv_hash(text: &str, step: u64) -> u64 {
 
 /// Runs `entry` headless and returns its state hash at each of its steps.
 fn run_hashes(dir: &TestDir, entry: &Entry, mask: &str, unit: VectorUnit, threads: usize) -> Vec<u64> {
-    let dt = entry.scenario().unwrap().step.dt;
+    let dt = entry.scenario().unwrap().step_config().dt;
     let last = *entry.steps.last().unwrap();
     let every = entry.steps.iter().fold(0, |g, &s| gcd(g, s));
     let states = dir.path(&format!("{}.csv", entry.name));
@@ -85,7 +85,7 @@ fn journal_of(entry: &Entry) -> String {
     let _ = writeln!(j, "spheretrack-journal 2");
     let _ = writeln!(j, "build {} protocol {:016x}", env!("CARGO_PKG_VERSION"), sim_protocol::protocol_hash());
     let _ = writeln!(j, "state hash-v{HASH_VERSION} bits-v{BITS_VERSION}");
-    let _ = writeln!(j, "hash-every 1\nscenario-begin\n{}scenario-end\ninit 0", entry.scenario().unwrap().toml);
+    let _ = writeln!(j, "hash-every 1\nscenario-begin\n{}scenario-end\ninit 0", entry.scenario().unwrap().toml());
     let mut lines: Vec<(u64, String)> = entry
         .inputs
         .iter()

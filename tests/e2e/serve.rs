@@ -205,7 +205,7 @@ fn control_requests_travel_with_their_answers_and_garbage_is_refused() {
 }
 
 fn scenario_spec(name: &str) -> sim_core::ModelSpec {
-    Scenario::parse(scenario::builtin(name).unwrap(), &[], None).unwrap().model.spec().clone()
+    Scenario::parse(scenario::builtin(name).unwrap(), &[], None).unwrap().model().spec().clone()
 }
 
 #[test]

@@ -169,13 +169,13 @@ fn run(cli: &Cli, prefix: &str) -> Result<ExitCode> {
         None => std::fs::read_to_string(&cli.scenario).with_context(|| format!("--scenario {}", cli.scenario))?,
     };
     let sc = Scenario::parse(&text, &[format!("until={:?}", cli.until)], None)?;
-    let prediction = Prediction::new(sc.model.spec(), Metrics::of(sc.model.spec(), &sc.initial).energy);
-    let [t0, t1] = sc.fit_window;
+    let prediction = Prediction::new(sc.model().spec(), Metrics::of(sc.model().spec(), sc.initial()).energy);
+    let [t0, t1] = sc.fit_window();
     if cli.until <= t0 {
         bail!(
             "--until {}: the run would end before {}'s fit window t in [{t0}, {t1}], with no decay to measure; use an --until above {t0}",
             cli.until,
-            sc.file.name
+            sc.name()
         );
     }
 
@@ -188,7 +188,7 @@ fn run(cli: &Cli, prefix: &str) -> Result<ExitCode> {
     let mcap_path = path("run.mcap");
     let mcap: &[&str] = if cli.mcap { &["--mcap", &mcap_path] } else { &[] };
     let common = ["--instance", "demo", "--prefix", prefix];
-    println!("sim-demo: {} with a lockstep server, sim-drive and sim-monitor (prefix {prefix})", sc.file.name);
+    println!("sim-demo: {} with a lockstep server, sim-drive and sim-monitor (prefix {prefix})", sc.name());
 
     let server_args = [
         &["serve", "--scenario", &cli.scenario, "--until", &until, "--pace", "lockstep"][..],
@@ -271,10 +271,10 @@ fn run(cli: &Cli, prefix: &str) -> Result<ExitCode> {
         [0.0, 5.0, 25.0, 40.0, 55.0, 70.0, 100.0].into_iter().filter(|t| *t < cli.until).collect();
     panels.push(cli.until);
     let times = panels.iter().map(f64::to_string).collect::<Vec<_>>().join(",");
-    let spec = sc.model.spec();
+    let spec = sc.model().spec();
     let title = format!(
         "{}: N = {}, σ = {}, c_q = {}, c_p = {}, law {}",
-        sc.file.name,
+        sc.name(),
         spec.n,
         spec.sigma,
         spec.c_q,

@@ -26,7 +26,7 @@ impl Served {
         let sc = sim_core::Scenario::parse(sim_core::scenario::builtin("paper-complete-exact").unwrap(), &[], None)
             .expect("valid scenario");
         let world = super::machine::fresh_world(&sc).unwrap();
-        let mut writer = JournalWriter::create(&dir.join("j"), &sc.toml, 1).unwrap();
+        let mut writer = JournalWriter::create(&dir.join("j"), sc.toml(), 1).unwrap();
         // What `serve::run` writes before the machine starts.
         writer.entry(&Entry::Init { step: 0 }).unwrap();
         writer.entry(&Entry::Hash { step: 0, hash: world.state_hash() }).unwrap();

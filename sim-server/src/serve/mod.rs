@@ -134,12 +134,12 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     let external = args.target_control == TargetControl::External;
     let extra: Vec<String> = if external { vec!["target_law=\"external\"".into()] } else { vec![] };
     let (sc, init_bytes) = args.scenario.load_with_init(&extra)?;
-    args.pace.check(sc.step.dt).context("--pace")?;
+    args.pace.check(sc.step_config().dt).context("--pace")?;
     if !(1..=MAX_SNAPSHOT_BUFFER).contains(&args.snapshot_buffer) {
         bail!("--snapshot-buffer must be 1 to {MAX_SNAPSHOT_BUFFER}, got {}", args.snapshot_buffer);
     }
     let limits = Limits { max_subscribers: args.max_subscribers, snapshot_buffer: args.snapshot_buffer };
-    let n = sc.model.n();
+    let n = sc.model().n();
     crate::memory::check_shared(limits.snapshot_bytes(n), n, limits.snapshot_samples())?;
     let instance = Instance::new(&args.instance, args.prefix.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let stale = remove_stale_nodes(&instance.config)?;
@@ -157,7 +157,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!("cannot wait on the wake event: {e:?}"))?;
 
     let mut journal = match &args.journal {
-        Some(path) => Some(JournalWriter::create(path, &sc.toml, args.hash_every)?),
+        Some(path) => Some(JournalWriter::create(path, sc.toml(), args.hash_every)?),
         None => None,
     };
     if let Some(j) = journal.as_mut() {
@@ -202,7 +202,7 @@ pub fn run(args: &ServeArgs) -> Result<ExitCode> {
     io.carry_out(&mut m);
     info!(
         instance = %args.instance,
-        scenario = %m.scenario().file.name,
+        scenario = %m.scenario().name(),
         n = m.world().model().n(),
         pace = %args.pace,
         max_subscribers = limits.max_subscribers,

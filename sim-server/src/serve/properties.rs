@@ -333,7 +333,7 @@ impl Driver {
         }
         let path = self.dir.join("journal");
         {
-            let mut w = JournalWriter::create(&path, &self.m.scenario().toml, 1).expect("a journal");
+            let mut w = JournalWriter::create(&path, self.m.scenario().toml(), 1).expect("a journal");
             for entry in &self.journal {
                 w.entry(entry).expect("written");
             }

@@ -56,7 +56,7 @@ fn scenario(external: bool, until: u64) -> sim_core::Scenario {
         overrides.push("target_law=\"external\"".into());
     }
     let sc = sim_core::Scenario::parse(text, &overrides, None).expect("valid scenario");
-    assert_eq!(sc.until_step, until);
+    assert_eq!(sc.until_step(), until);
     sc
 }
 

@@ -141,8 +141,8 @@ fn scenario(args: &SweepArgs, plan: &Plan, index: usize, memory: u64) -> Result<
             e
         }
     })?;
-    if sc.until_step < sc.start_step {
-        bail!("--until: the run resumes at step {} (after until = {})", sc.start_step, sc.file.until);
+    if sc.until_step() < sc.start_step() {
+        bail!("--until: the run resumes at step {} (after until = {})", sc.start_step(), sc.until());
     }
     Ok(sc)
 }
@@ -166,7 +166,7 @@ pub(super) fn validate_share(
 ) -> Result<usize, Failed> {
     let runs: Vec<usize> = plan.share(part, parts).collect();
     let budget = budget(memory, jobs, runs.len());
-    let n = each(&runs, jobs, |i| scenario(args, plan, i, budget).map(|sc| sc.model.n())).map_err(
+    let n = each(&runs, jobs, |i| scenario(args, plan, i, budget).map(|sc| sc.model().n())).map_err(
         |Failed { index, error }| Failed { index, error: error.context(format!("--grid: {}", plan.describe(index))) },
     )?;
     Ok(n.into_iter().max().unwrap_or(0))
@@ -231,13 +231,13 @@ fn measure(args: &SweepArgs, plan: &Plan, index: usize, memory: u64) -> Result<R
     let prediction = Prediction::new(&spec, initial.energy);
     let mut samples = vec![(world.time(), initial.d)];
     let mut last = initial;
-    while world.step_index() < sc.until_step {
-        let next = ((world.step_index() / sc.every_steps) + 1) * sc.every_steps;
-        world.step_n(next.min(sc.until_step) - world.step_index());
+    while world.step_index() < sc.until_step() {
+        let next = ((world.step_index() / sc.every_steps()) + 1) * sc.every_steps();
+        world.step_n(next.min(sc.until_step()) - world.step_index());
         last = world.metrics();
         samples.push((world.time(), last.d));
     }
-    let [t0, t1] = sc.fit_window;
+    let [t0, t1] = sc.fit_window();
     let fit = fit_decay_rate(samples.iter().copied(), t0, t1);
     let sup_d = samples.iter().filter(|(t, _)| *t >= t0 && *t <= t1).map(|(_, d)| *d).reduce(f64::max);
     let theorem = if spec.law == ControlLaw::None { Theorem::Practical } else { Theorem::Complete };

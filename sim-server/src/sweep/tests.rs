@@ -148,7 +148,7 @@ fn a_row_is_what_the_run_of_its_overrides_alone_gives() {
     let rows = run_share(&a, &plan, 0, 1, 2, u64::MAX).unwrap();
     let sc = a.scenario.load(&["c_p=0.5".into(), "law=none".into()]).unwrap();
     let mut world = sc.world().unwrap();
-    world.step_n(sc.until_step);
+    world.step_n(sc.until_step());
     assert_eq!(rows[3].hash, world.state_hash());
     assert_eq!(rows[3].final_d.to_bits(), world.metrics().d.to_bits());
     assert!(rows.iter().enumerate().all(|(i, r)| r.index == i));

@@ -242,7 +242,7 @@ impl Machine {
     /// A machine at the scenario's start, which publishes its initial state first.
     pub(crate) fn new(sc: Scenario, world: World, settings: Settings, pace: Pace, now: Instant) -> Self {
         let info = run_info(&sc, &world, &settings);
-        let run = if world.step_index() >= sc.until_step {
+        let run = if world.step_index() >= sc.until_step() {
             Run::Finished
         } else if settings.paused {
             Run::Paused
@@ -401,7 +401,7 @@ impl Machine {
                 self.run = Run::Paused;
                 self.note("paused after the requested steps".into());
             }
-            Run::Running if k >= self.sc.until_step => {
+            Run::Running if k >= self.sc.until_step() => {
                 self.run = Run::Finished;
                 self.note(format!("reached --until (t = {})", self.world.time()));
             }
@@ -436,7 +436,7 @@ impl Machine {
     pub(crate) fn snapshot_header(&self, hash: u64) -> SnapshotHeader {
         let st = self.world.state();
         let u = self.world.held_input();
-        let u = if self.settings.external { u } else { self.sc.model.spec().target_law.input(self.world.time(), &u) };
+        let u = if self.settings.external { u } else { self.sc.model().spec().target_law.input(self.world.time(), &u) };
         let col = |i: usize| -> [f64; 3] { st.frame()[i].into() };
         let (c0, c1, c2) = (col(0), col(1), col(2));
         SnapshotHeader {
@@ -502,19 +502,19 @@ pub(crate) fn fresh_world(sc: &Scenario) -> anyhow::Result<World> {
 
 /// The run information of a served scenario.
 fn run_info(sc: &Scenario, world: &World, settings: &Settings) -> RunInfo {
-    let spec = sc.model.spec();
+    let spec = sc.model().spec();
     let mut info = RunInfo {
         dt: world.dt(),
-        start_step: sc.start_step,
-        until_step: sc.until_step,
+        start_step: sc.start_step(),
+        until_step: sc.until_step(),
         max_u: settings.max_u,
         max_subscribers: settings.limits.max_subscribers as u32,
         snapshot_buffer: settings.limits.snapshot_buffer as u32,
         snapshot_bytes: settings.limits.snapshot_bytes(spec.n),
-        scenario: sim_protocol::encode_text_lossy(&sc.file.name),
+        scenario: sim_protocol::encode_text_lossy(sc.name()),
         ..RunInfo::default()
     };
     // The scenario's amplitude even when the target is external: a client can drive that law.
-    sim_protocol::model::set_model(&mut info, spec, sc.file.a);
+    sim_protocol::model::set_model(&mut info, spec, sc.target_amplitude());
     info
 }

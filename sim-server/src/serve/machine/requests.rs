@@ -177,7 +177,7 @@ impl Machine {
             Request::Reset => {
                 // The scenario's start, restored into the world it has (its threads kept): the
                 // bits of a world built afresh, as replay builds it.
-                let (start, step) = (self.sc.initial.clone(), self.sc.start_step);
+                let (start, step) = (self.sc.initial().clone(), self.sc.start_step());
                 self.world.restore(start, step, Vec3::zeros()).map_err(|e| Refusal::new(WrongState, e.to_string()))?;
                 self.drop_pending(k);
                 self.renewed(now);
