@@ -94,10 +94,12 @@ pub fn write_state_rows(out: &mut String, step: u64, t: f64, state: &State) {
     }
 }
 
-/// The bodies recorded at one step.
+/// The bodies recorded at one step of a states CSV: what [`read_step`] reads, and the initial
+/// data from elsewhere that [`Scenario::parse`](crate::Scenario::parse) takes in place of a
+/// scenario's own (the run resumes at `step`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedStep {
-    /// The step counter of the rows.
+    /// The step counter of the rows; a run started from them resumes there.
     pub step: u64,
     /// The target.
     pub target: Body,

@@ -5,6 +5,7 @@ use crate::geometry::Vec3;
 use crate::init::{SplitMix64, DRAWS_PER_BODY};
 use crate::integration::Schedule;
 use crate::model::{chunk_for, ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
+use crate::records::RecordedStep;
 use crate::simd::VectorUnit;
 use crate::split::Part;
 use crate::state::{Body, InitialMode, State, StateError};
@@ -337,17 +338,6 @@ pub struct Scenario {
     fit_window: [f64; 2],
 }
 
-/// Initial data from elsewhere (a states CSV) that replace the scenario's own.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ExternalInit {
-    /// The step the data were recorded at; the run resumes there.
-    pub step: u64,
-    /// The target.
-    pub target: Body,
-    /// The agents.
-    pub agents: Vec<Body>,
-}
-
 /// How far |q| of a body read from a states file may be from 1 before the data are refused
 /// (unless `initial` says what to do). A recorded run's positions are plain RK4's, not
 /// projected: |q| - 1 takes RK4's local error, O(dt⁵), every step and grows about linearly with
@@ -447,8 +437,10 @@ fn check_on_sphere(target: &Body, agents: &[Body]) -> Result<(), ScenarioError> 
 }
 
 impl Scenario {
-    /// Parses a scenario, applies `--set` overrides, and validates everything.
-    pub fn parse(text: &str, overrides: &[String], init: Option<ExternalInit>) -> Result<Self, ScenarioError> {
+    /// Parses a scenario, applies `--set` overrides, and validates everything. `init`, a step
+    /// recorded in a states CSV ([`crate::records::read_step`]), replaces the scenario's own
+    /// initial data, and the run resumes at its step.
+    pub fn parse(text: &str, overrides: &[String], init: Option<RecordedStep>) -> Result<Self, ScenarioError> {
         Self::parse_within(text, overrides, init, u64::MAX)
     }
 
@@ -457,7 +449,7 @@ impl Scenario {
     pub fn parse_within(
         text: &str,
         overrides: &[String],
-        init: Option<ExternalInit>,
+        init: Option<RecordedStep>,
         memory: u64,
     ) -> Result<Self, ScenarioError> {
         Self::parse_holding(text, overrides, init, memory, Holding::Whole)
@@ -477,7 +469,7 @@ impl Scenario {
     pub fn parse_part(
         text: &str,
         overrides: &[String],
-        init: Option<ExternalInit>,
+        init: Option<RecordedStep>,
         memory: u64,
         parts: usize,
         index: usize,
@@ -489,7 +481,7 @@ impl Scenario {
     fn parse_holding(
         text: &str,
         overrides: &[String],
-        init: Option<ExternalInit>,
+        init: Option<RecordedStep>,
         memory: u64,
         holding: Holding,
     ) -> Result<Self, ScenarioError> {
@@ -564,7 +556,7 @@ impl Scenario {
     fn from_file(
         file: ScenarioFile,
         toml: String,
-        init: Option<ExternalInit>,
+        init: Option<RecordedStep>,
         part: Option<Part>,
     ) -> Result<Self, ScenarioError> {
         check_finite(&file)?;
@@ -902,7 +894,7 @@ mod tests {
     use crate::fuzz;
     use proptest::prelude::*;
 
-    fn parse(text: &str, overrides: &[&str], init: Option<ExternalInit>) -> Result<Scenario, ScenarioError> {
+    fn parse(text: &str, overrides: &[&str], init: Option<RecordedStep>) -> Result<Scenario, ScenarioError> {
         let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         Scenario::parse(text, &overrides, init)
     }
@@ -1011,11 +1003,11 @@ mod tests {
         assert_eq!(sc.world().unwrap().schedule(), Schedule::Stages);
     }
 
-    fn recorded(q0: Vec3) -> ExternalInit {
+    fn recorded(q0: Vec3) -> RecordedStep {
         let s = Scenario::parse(exact(), &[], None).unwrap().initial;
         let mut agents: Vec<Body> = s.q().iter().zip(s.p()).map(|(q, p)| Body { q, p }).collect();
         agents[0].q = q0;
-        ExternalInit { step: 100, target: *s.target(), agents }
+        RecordedStep { step: 100, target: *s.target(), agents }
     }
 
     #[test]
@@ -1035,7 +1027,7 @@ mod tests {
         let s = Scenario::parse(flat, &[], None).unwrap().initial;
         let mut agents: Vec<Body> = s.q().iter().zip(s.p()).map(|(q, p)| Body { q, p }).collect();
         agents[0].q = off;
-        assert!(Scenario::parse(flat, &[], Some(ExternalInit { step: 0, target: *s.target(), agents })).is_ok());
+        assert!(Scenario::parse(flat, &[], Some(RecordedStep { step: 0, target: *s.target(), agents })).is_ok());
     }
 
     /// `--set` arguments: keys known, near and random; values valid, bad and random.

@@ -502,10 +502,10 @@ pub(crate) mod tests {
     }
 
     /// A scenario's initial state as a states file would give it.
-    fn init_of(sc: &crate::Scenario) -> crate::scenario::ExternalInit {
+    fn init_of(sc: &crate::Scenario) -> crate::records::RecordedStep {
         let agents =
             (0..sc.initial().n()).map(|i| crate::Body { q: sc.initial().q().get(i), p: sc.initial().p().get(i) });
-        crate::scenario::ExternalInit { step: 0, target: *sc.initial().target(), agents: agents.collect() }
+        crate::records::RecordedStep { step: 0, target: *sc.initial().target(), agents: agents.collect() }
     }
 
     /// A scenario parsed for one part holds exactly the agents the whole scenario gives that
@@ -513,11 +513,12 @@ pub(crate) mod tests {
     /// projected or raw, with more parts than chunks too.
     #[test]
     fn a_scenario_parsed_for_a_part_holds_that_parts_agents_of_the_whole() {
-        use crate::scenario::{self, ExternalInit, Scenario};
+        use crate::records::RecordedStep;
+        use crate::scenario::{self, Scenario};
         let random = scenario::builtin("large-random").unwrap();
         let data = scenario::builtin("paper-complete").unwrap();
         let whole_init = Scenario::parse(random, &["random.n=2500".into()], None).unwrap();
-        let init = || ExternalInit {
+        let init = || RecordedStep {
             step: 7,
             target: *whole_init.initial().target(),
             agents: (0..2500)

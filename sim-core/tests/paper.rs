@@ -3,7 +3,7 @@
 use sim_core::det_math::{cos, sin};
 use sim_core::geometry::{cross, dot};
 use sim_core::records;
-use sim_core::scenario::{self, ExternalInit};
+use sim_core::scenario;
 use sim_core::{
     fit_decay_rate, Body, InitialMode, Metrics, Model, ModelSpec, Prediction, Scenario, State, Vec3, World,
 };
@@ -217,8 +217,7 @@ fn a_run_split_in_two_halves_through_a_records_equals_the_run_in_one_piece() {
     let mut csv = format!("{}\n", records::STATES_HEADER);
     records::write_state_rows(&mut csv, first.step_index(), first.time(), first.state());
     let rec = records::read_step(&csv, None).unwrap();
-    let init = ExternalInit { step: rec.step, target: rec.target, agents: rec.agents };
-    let resumed = Scenario::parse(scenario::builtin("paper-complete-exact").unwrap(), &[], Some(init)).unwrap();
+    let resumed = Scenario::parse(scenario::builtin("paper-complete-exact").unwrap(), &[], Some(rec)).unwrap();
     let mut second = resumed.world().unwrap();
     assert_eq!(second.step_index(), 1500);
     assert_eq!(second.state_hash(), first.state_hash(), "the CSV must round-trip the bits");

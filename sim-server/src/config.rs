@@ -1,7 +1,8 @@
 //! From command-line flags to a validated [`Scenario`], in one direction.
 
 use anyhow::{bail, Context, Result};
-use sim_core::scenario::{self, ExternalInit};
+use sim_core::records::RecordedStep;
+use sim_core::scenario;
 use sim_core::{records, Scenario, Schedule, VectorUnit};
 use std::path::{Path, PathBuf};
 
@@ -74,7 +75,7 @@ impl ScenarioArgs {
     fn load_by(
         &self,
         extra: &[String],
-        parse: impl FnOnce(&str, &[String], Option<ExternalInit>) -> Result<Scenario, sim_core::ScenarioError>,
+        parse: impl FnOnce(&str, &[String], Option<RecordedStep>) -> Result<Scenario, sim_core::ScenarioError>,
     ) -> Result<(Scenario, Option<Vec<u8>>)> {
         let text = scenario_text(&self.scenario)?;
         let mut overrides = self.set.clone();
@@ -120,10 +121,10 @@ pub fn scenario_text(name_or_path: &str) -> Result<String> {
     bail!("--scenario: `{name_or_path}` is neither a built-in scenario ({}) nor a .toml file", names.join(", "))
 }
 
-fn read_init(path: &Path, step: Option<u64>) -> Result<(ExternalInit, Vec<u8>)> {
+fn read_init(path: &Path, step: Option<u64>) -> Result<(RecordedStep, Vec<u8>)> {
     let bytes = std::fs::read(path).with_context(|| format!("--init: cannot read {}", path.display()))?;
     let text = std::str::from_utf8(&bytes)
         .map_err(|e| anyhow::anyhow!("--init {}: not UTF-8 text (byte {} is not)", path.display(), e.valid_up_to()))?;
     let rec = records::read_step(text, step).with_context(|| format!("--init {}", path.display()))?;
-    Ok((ExternalInit { step: rec.step, target: rec.target, agents: rec.agents }, bytes))
+    Ok((rec, bytes))
 }

@@ -4,7 +4,6 @@ use crate::journal::{self, Entry, Journal};
 use crate::progress::Progress;
 use crate::savefile;
 use anyhow::{bail, ensure, Context, Result};
-use sim_core::scenario::ExternalInit;
 use sim_core::{records, Scenario, World};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -76,7 +75,7 @@ pub fn replay_journal(journal: &Journal, states: &Path, max_steps: Option<u64>) 
             );
             let text = String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", what()))?;
             let rec = records::read_step(&text, Some(*step)).with_context(what)?;
-            Some((ExternalInit { step: rec.step, target: rec.target, agents: rec.agents }, *hash))
+            Some((rec, *hash))
         }
         _ => bail!("journal: the first entry must be `init` or `init-file`"),
     };
