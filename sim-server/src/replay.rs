@@ -4,7 +4,6 @@ use crate::journal::{self, Entry, Journal};
 use crate::progress::Progress;
 use crate::savefile;
 use anyhow::{bail, ensure, Context, Result};
-use sim_core::scenario::ExternalInit;
 use sim_core::{records, Scenario, World};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -76,7 +75,7 @@ pub fn replay_journal(journal: &Journal, states: &Path, max_steps: Option<u64>) 
             );
             let text = String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", what()))?;
             let rec = records::read_step(&text, Some(*step)).with_context(what)?;
-            Some((ExternalInit { step: rec.step, target: rec.target, agents: rec.agents }, *hash))
+            Some((rec, *hash))
         }
         _ => bail!("journal: the first entry must be `init` or `init-file`"),
     };
@@ -230,7 +229,7 @@ mod tests {
     fn journal_text(dir: &Path, close: bool) -> String {
         let sc = scenario();
         let path = dir.join("j");
-        let mut w = JournalWriter::create(&path, &sc.toml, 1).unwrap();
+        let mut w = JournalWriter::create(&path, sc.toml(), 1).unwrap();
         let mut world = sc.world().unwrap();
         w.entry(&Entry::Init { step: 0 }).unwrap();
         w.entry(&Entry::Hash { step: 0, hash: world.state_hash() }).unwrap();
@@ -318,7 +317,7 @@ mod tests {
     fn restored_journal(d: &Path) -> (String, World, u64) {
         let sc = scenario();
         let path = d.join("j");
-        let mut w = JournalWriter::create(&path, &sc.toml, 1).unwrap();
+        let mut w = JournalWriter::create(&path, sc.toml(), 1).unwrap();
         let mut world = sc.world().unwrap();
         w.entry(&Entry::Init { step: 0 }).unwrap();
         world.step_n(5);
