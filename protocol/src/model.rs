@@ -87,7 +87,7 @@ pub fn model_spec(info: &RunInfo) -> Result<ModelSpec, ModelInfoError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sim_core::scenario::{self, Scenario};
+    use sim_core::{scenario, Scenario};
 
     /// Every built-in scenario, and variants of each kind of every field, go to run
     /// information and back unchanged, bit for bit.

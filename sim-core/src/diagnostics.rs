@@ -1,11 +1,12 @@
 //! What a run is measured by (MODEL.md §6): rendezvous distances, invariant drift, the
 //! moving-frame energy, the theory's predictions and a least-squares decay-rate fit.
 
-use crate::geometry::{cross, dot, Vec3};
+use crate::geometry::{cross, dot};
 use crate::model::{Geometry, ModelSpec};
 use crate::parallel::{chunk_range, n_chunks, Exec, CHUNK};
 use crate::split::Words;
 use crate::state::State;
+use crate::Vec3;
 
 /// The per-sample measurements of a state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -14,7 +15,11 @@ pub struct Metrics {
     pub d: f64,
     /// `d_p = max_i |p_i - p_γ|`.
     pub d_p: f64,
-    /// The energy E of Section 5.1 (flat model: the same functional in relative coordinates).
+    /// The energy E of Section 5.1,
+    /// `E = (1/2N) Σ|v_i|² + σ/(4N²) Σ_ij |x_i - x_j|² + c_q/(2N) Σ_i |x_γ - x_i|²`: on the sphere
+    /// `x_i = Sᵀ q_i`, `v_i = Sᵀ (p_i - w_γ × q_i)`, `x_γ = q_γ(0)`; on the flat model the same
+    /// functional of `x_i = q_i - q_γ`, `v_i = p_i - p_γ`, `x_γ = 0`, which with `u_i = u_γ` obeys
+    /// the same identity `E' = -2 c_p E_k`.
     pub energy: f64,
     /// `max_i ||q_i| - 1|` over the agents.
     pub norm_drift: f64,
@@ -80,15 +85,6 @@ impl Metrics {
             self.dissipated,
         ]
     }
-}
-
-/// `E = (1/2N) Σ|v_i|² + σ/(4N²) Σ_ij |x_i - x_j|² + c_q/(2N) Σ_i |x_γ - x_i|²` (Section 5.1).
-///
-/// On the sphere `x_i = Sᵀ q_i`, `v_i = Sᵀ (p_i - w_γ × q_i)`, `x_γ = q_γ(0)`. On the flat model
-/// the same functional of `x_i = q_i - q_γ`, `v_i = p_i - p_γ`, `x_γ = 0`; with `u_i = u_γ` it obeys
-/// the same identity `E' = -2 c_p E_k`.
-pub fn energy(spec: &ModelSpec, state: &State) -> f64 {
-    Metrics::of(spec, state).energy
 }
 
 /// One chunk's share of [`Metrics`]: its maxima and the energy's sums over its agents (in agent
@@ -169,9 +165,9 @@ pub type Eigenvalue = (f64, f64);
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
     /// Eigenvalues of M (Prop 4.1, with erratum E5), in closed form: M is block triangular, its
-    /// spectrum that of M_∞ with bonding `c_q` and with `c_q + σ` ([`eigenvalues_m_inf`]).
+    /// spectrum that of M_∞ with bonding `c_q` and with `c_q + σ`.
     pub eigenvalues_m: Vec<Eigenvalue>,
-    /// Eigenvalues of M_∞ (Prop 4.3), in closed form ([`eigenvalues_m_inf`]).
+    /// Eigenvalues of M_∞ (Prop 4.3), in closed form.
     pub eigenvalues_m_inf: Vec<Eigenvalue>,
     /// `μ = -max Re λ(M)`: the decay rate of the quadratic functionals.
     pub mu: f64,
@@ -196,7 +192,7 @@ fn sorted(mut ev: Vec<Eigenvalue>) -> Vec<Eigenvalue> {
 
 /// The eigenvalues of M_∞ with bonding `c`: `-c_p` and `-c_p ± sqrt(c_p² - 4c)` (closed form;
 /// a test checks it against a numerical eigen-decomposition).
-pub fn eigenvalues_m_inf(c: f64, c_p: f64) -> [Eigenvalue; 3] {
+pub(crate) fn eigenvalues_m_inf(c: f64, c_p: f64) -> [Eigenvalue; 3] {
     let disc = c_p * c_p - 4.0 * c;
     let (re, im) = if disc >= 0.0 { (disc.sqrt(), 0.0) } else { (0.0, (-disc).sqrt()) };
     [(-c_p + re, im), (-c_p, 0.0), (-c_p - re, -im)]

@@ -3,10 +3,7 @@
 //! Positions are plain [`Vec3`]s, not unit vectors: plain RK4 drifts off the sphere by O(dt⁴) and
 //! the paper's raw data start off it, so the norm is a diagnostic, not an invariant of the type.
 
-use nalgebra::Vector3;
-
-/// A vector of R³ (position, velocity, angular velocity or control).
-pub type Vec3 = Vector3<f64>;
+use crate::Vec3;
 
 /// Below this norm of `x_k × x_i` the Rodrigues axis is undefined (MODEL.md §2).
 pub const RODRIGUES_SINGULAR: f64 = 1e-12;

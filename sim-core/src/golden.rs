@@ -17,12 +17,13 @@
 //! `sim-core/tests/golden.rs` recomputes every entry on every vector unit and thread count,
 //! and the end-to-end test `cross_cpu` runs the same entries through the `sim-server` binary.
 
-use crate::geometry::Vec3;
 use crate::hash::{BITS_VERSION, HASH_VERSION};
 use crate::model::TargetLaw;
-use crate::scenario::{self, Scenario, ScenarioError};
+use crate::scenario;
 use crate::simd::VectorUnit;
 use crate::world::WorldError;
+use crate::Vec3;
+use crate::{Scenario, ScenarioError};
 use serde::Deserialize;
 use std::fmt::Write as _;
 use thiserror::Error;

@@ -1,6 +1,6 @@
 //! The state's fingerprint and the versions of its bits: what journals, save files and the
 //! golden manifest pin, and what the integrator computes while a chunk is in cache. Apart from
-//! [`crate::diagnostics`], which measures a run, because the integration depends on it.
+//! the diagnostics ([`crate::Metrics`]), which measure a run, because the integration depends on it.
 
 use crate::simd::{multiversion, CheckedUnit};
 use crate::split::Both;

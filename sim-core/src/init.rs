@@ -4,8 +4,9 @@
 //! whatever version of a random-number crate is around.
 
 use crate::det_math;
-use crate::geometry::{dot, Vec3};
+use crate::geometry::dot;
 use crate::state::Body;
+use crate::Vec3;
 
 /// SplitMix64 (Steele, Lea, Flood 2014): tiny, fast, and good enough to place agents. Its state
 /// is a counter, so it jumps ahead any number of draws at once ([`SplitMix64::skip`]): a part of

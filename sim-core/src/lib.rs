@@ -29,7 +29,7 @@
 //! ```
 
 pub mod det_math;
-pub mod diagnostics;
+mod diagnostics;
 #[cfg(test)]
 mod fuzz;
 pub mod geometry;
@@ -37,24 +37,27 @@ pub mod golden;
 pub mod hash;
 pub mod init;
 mod integration;
-pub mod model;
+mod model;
 mod parallel;
 pub mod records;
 pub mod scenario;
-pub mod simd;
+mod simd;
 mod split;
-pub mod state;
-pub mod vectors;
-pub mod world;
+mod state;
+mod vectors;
+mod world;
 
-pub use diagnostics::{fit_decay_rate, DecayFit, Metrics, Prediction};
-pub use geometry::Vec3;
+pub use diagnostics::{fit_decay_rate, DecayFit, Eigenvalue, Metrics, Prediction};
 pub use integration::{Schedule, UnknownSchedule, STREAMING_FROM};
 pub use model::{ControlLaw, Cooperation, Geometry, Kernel, Model, ModelSpec, ParamsError, TargetLaw};
 pub use parallel::ExecError;
-pub use scenario::{Scenario, ScenarioError};
+pub use scenario::parsed::{Scenario, ScenarioError};
 pub use simd::{VectorUnit, VectorUnitError};
 pub use split::{Part, Peers};
 pub use state::{Body, InitialMode, State, StateError, StateParts};
 pub use vectors::Vectors;
 pub use world::{StepConfig, World, WorldError};
+
+/// A vector of R³ (position, velocity, angular velocity or control); [`geometry`] holds the
+/// operators on it.
+pub type Vec3 = nalgebra::Vector3<f64>;

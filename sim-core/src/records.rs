@@ -8,8 +8,8 @@
 //! bits.
 
 use crate::diagnostics::Metrics;
-use crate::geometry::Vec3;
 use crate::state::{Body, State};
+use crate::Vec3;
 use std::fmt::Write as _;
 use thiserror::Error;
 

@@ -16,10 +16,10 @@
 //! every part ([`Replicas`]); the kinetic sum takes the same tree over the model's chunks. Such a
 //! run needs the whole run's memory on every part and divides only the O(N²) work.
 
-use crate::geometry::Vec3;
 use crate::integration::blocks;
 use crate::parallel::{n_chunks, CHUNK};
 use crate::vectors::Vectors;
+use crate::Vec3;
 use std::ops::{Add, Range};
 use std::sync::{Arc, Mutex};
 
@@ -514,7 +514,8 @@ pub(crate) mod tests {
     #[test]
     fn a_scenario_parsed_for_a_part_holds_that_parts_agents_of_the_whole() {
         use crate::records::RecordedStep;
-        use crate::scenario::{self, Scenario};
+        use crate::scenario;
+        use crate::Scenario;
         let random = scenario::builtin("large-random").unwrap();
         let data = scenario::builtin("paper-complete").unwrap();
         let whole_init = Scenario::parse(random, &["random.n=2500".into()], None).unwrap();
@@ -553,8 +554,9 @@ pub(crate) mod tests {
 
     #[test]
     fn a_part_scenario_is_refused_as_another_part_and_when_its_share_of_memory_is_too_small() {
-        use crate::scenario::{self, Scenario, ScenarioError};
+        use crate::scenario;
         use crate::WorldError;
+        use crate::{Scenario, ScenarioError};
         let text = scenario::builtin("large-random").unwrap();
         let set = ["random.n=10000".to_string()];
         let sc = Scenario::parse_part(text, &set, None, u64::MAX, 3, 1).unwrap();

@@ -1,8 +1,9 @@
 //! The state of a run: the target and the agents (by component, see [`Vectors`]), plus the moving frame of Section 5.1 that
 //! is integrated alongside as a diagnostic. Scratch memory lives elsewhere (the integrator's `Rk4`).
 
-use crate::geometry::{dot, project_pair, Vec3};
+use crate::geometry::{dot, project_pair};
 use crate::vectors::Vectors;
+use crate::Vec3;
 use thiserror::Error;
 
 /// Position and velocity of one body.

@@ -5,7 +5,7 @@
 //! each array, which the compiler turns into vector instructions (4 or 8 agents at a time, see
 //! [`crate::VectorUnit`]); with `[x, y, z]` records it cannot.
 
-use crate::geometry::Vec3;
+use crate::Vec3;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// N vectors of R³, by component. The three arrays always have the same length.

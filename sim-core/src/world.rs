@@ -1,6 +1,5 @@
 //! A run: validated model, state, integer step counter and the RK4 buffers.
 
-use crate::geometry::Vec3;
 use crate::integration::{Input, Rk4, Schedule};
 use crate::model::{Geometry, Model, TargetLaw};
 use crate::parallel::Exec;
@@ -9,6 +8,7 @@ use crate::split::{Part, Peers, Replicas, Splitting, Words};
 use crate::state::{State, StateError};
 use crate::vectors::Vectors;
 use crate::Metrics;
+use crate::Vec3;
 use std::borrow::Cow;
 use thiserror::Error;
 

@@ -12,12 +12,12 @@
 //!   ([`tree_sum`]), which a run split into ranges of whole chunks can compute part by part
 //!   ([`subtrees`], [`tree_of_ranges`]) with the same bits (`crate::split`).
 
-use crate::geometry::Vec3;
 use crate::model::{BlockOut, Model, Stage};
 use crate::parallel::{n_chunks, Exec};
 use crate::simd::{multiversion, CheckedUnit};
 use crate::state::State;
 use crate::vectors::{Slices, Vectors};
+use crate::Vec3;
 use std::ops::{Add, Range};
 
 /// Agents per [`Block`] (a multiple of [`LANES`]): long enough for the vector loop, short enough

@@ -21,7 +21,6 @@
 use super::blocks::{chunk_sum, prepare, FinalChunkSums, Lanes, VectorLanes};
 use super::updates::{small_final, small_stage};
 use super::{combine_finals, Input, Rk4};
-use crate::geometry::Vec3;
 use crate::hash::chunk_hash;
 use crate::model::{LocalAgent, LocalLoop, Model, Stage};
 use crate::parallel::{Exec, CHUNK};
@@ -29,6 +28,7 @@ use crate::simd::{multiversion, CheckedUnit};
 use crate::split::Both;
 use crate::state::State;
 use crate::vectors::{Slices, SlicesMut, Vectors};
+use crate::Vec3;
 
 impl Rk4 {
     /// One step on [`super::Schedule::Stages`] for a local-sphere model, with the last step's sum

@@ -16,12 +16,12 @@ mod stages;
 pub(crate) mod streaming;
 mod updates;
 
-use crate::geometry::Vec3;
 use crate::model::Model;
 use crate::parallel::Exec;
 use crate::split::{Both, Replicas};
 use crate::state::State;
 use crate::vectors::Vectors;
+use crate::Vec3;
 use blocks::{FinalChunkSums, Scratch};
 use streaming::Partials;
 

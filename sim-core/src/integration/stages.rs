@@ -8,13 +8,13 @@
 use super::blocks::{chunk_sum, for_blocks, prepare, FinalChunkSums, Scratch};
 use super::updates::{final_update, small_final, small_stage, stage_update};
 use super::{combine_finals, ChunkHashes, Input, Rk4};
-use crate::geometry::Vec3;
 use crate::hash::chunk_hash;
 use crate::model::{Cooperation, Model, Small};
 use crate::parallel::{n_chunks, Exec};
 use crate::split::{Both, Replicas};
 use crate::state::State;
 use crate::vectors::{SlicesMut, Vectors};
+use crate::Vec3;
 use std::ops::Range;
 
 impl Rk4 {

@@ -15,13 +15,13 @@
 use super::blocks::{Block, Lanes, VectorLanes, BLOCK};
 use super::updates::{final_update, small_final, small_stage, stage_update};
 use super::{Input, Rk4};
-use crate::geometry::Vec3;
 use crate::hash::chunk_hash;
 use crate::model::{Model, Small, Stage};
 use crate::parallel::{n_chunks, Exec};
 use crate::simd::CheckedUnit;
 use crate::state::State;
 use crate::vectors::Slices;
+use crate::Vec3;
 
 impl Rk4 {
     /// [`Schedule::Streaming`]: the stages' non-agent variables first (they do not depend on

@@ -1,10 +1,10 @@
 //! The RK4 update formulas, shared by both schedules: the agents' (vectorised per component)
 //! and the few non-agent variables'.
 
-use crate::geometry::Vec3;
 use crate::model::Small;
 use crate::simd::multiversion;
 use crate::state::State;
+use crate::Vec3;
 
 /// `y ← y + (k1 + 2 k2 + 2 k3 + k4)·h6` for the non-agent variables.
 pub(super) fn small_final(y: &mut State, k: [&Small; 4], h6: f64) {

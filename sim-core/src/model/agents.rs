@@ -7,10 +7,11 @@
 
 use super::{ControlLaw, Cooperation, Geometry, Kernel, Model};
 use crate::det_math;
-use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues, Vec3};
+use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues};
 use crate::simd::{multiversion, CheckedUnit};
 use crate::state::{Body, State};
 use crate::vectors::{Slices, Vectors};
+use crate::Vec3;
 
 /// One RK4 stage's shared quantities: [`Model::stage_frame`], then the means once summed.
 pub(crate) struct Stage {

@@ -8,7 +8,7 @@ mod agents;
 pub(crate) use agents::{BlockOut, LocalAgent, LocalLoop, Small, Stage};
 
 use crate::det_math;
-use crate::geometry::Vec3;
+use crate::Vec3;
 use thiserror::Error;
 
 /// Which space the bodies live in.

@@ -334,13 +334,13 @@ mod tests {
             exec.map_chunks(4, (&mut v, &mut w[..]), &mut out, |c, (mut v, w)| {
                 for (j, x) in w.iter_mut().enumerate() {
                     *x = c * 4 + j;
-                    v.set(j, crate::geometry::Vec3::repeat(*x as f64));
+                    v.set(j, crate::Vec3::repeat(*x as f64));
                 }
                 (c, w.len())
             });
             assert_eq!(out, [(0, 4), (1, 4), (2, 2)], "{threads} threads");
             assert_eq!(w, (0..10).collect::<Vec<_>>());
-            assert!(v.iter().enumerate().all(|(i, x)| x == crate::geometry::Vec3::repeat(i as f64)));
+            assert!(v.iter().enumerate().all(|(i, x)| x == crate::Vec3::repeat(i as f64)));
             let mut ranges = vec![0..0; 3];
             exec.map_ranges(4, 10, &mut ranges, |r| r);
             assert_eq!(ranges, [0..4, 4..8, 8..10]);
