@@ -22,7 +22,7 @@ use parsed::ScenarioError;
 /// A scenario as written in its TOML file. Keys use the paper's names where it has one.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ScenarioFile {
+pub(crate) struct ScenarioFile {
     /// A short name (the file stem of the built-in ones).
     pub name: String,
     /// What the scenario reproduces.
@@ -87,7 +87,7 @@ pub struct ScenarioFile {
 /// Explicit initial data.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Data {
+pub(crate) struct Data {
     /// q_γ(0).
     pub target_q: [f64; 3],
     /// p_γ(0).
@@ -101,7 +101,7 @@ pub struct Data {
 /// Random admissible initial data.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct RandomData {
+pub(crate) struct RandomData {
     /// The number of agents.
     pub n: usize,
     /// The generator's seed.
@@ -235,7 +235,7 @@ pub const OFF_SPHERE_TOLERANCE: f64 = 1e-2;
 /// `"exact"`); a bare word that is not one is taken as a string, so `--set law=exact` works.
 /// Each is checked on its own first: a known key (else the nearest known one is offered), one
 /// line, and a value of the key's kind (a finite number for every number).
-pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ScenarioError> {
+pub(crate) fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ScenarioError> {
     for arg in overrides {
         let shown = arg.escape_debug().to_string();
         let bad = |reason: &str| ScenarioError::Override { arg: shown.clone(), reason: reason.to_string() };
