@@ -423,7 +423,12 @@ def test_a_viewer_opens_the_recording_and_draws_it(servers: Servers, tmp_path: P
 
 
 def test_a_viewer_that_reads_nothing_never_holds_the_monitor(servers: Servers, tmp_path: Path) -> None:
-    server = servers.start("--scenario", "large-random", "--pace", "fast", "--until", "2", "--snapshot-buffer", "256")
+    # At 4× real time the 200 steps take 0.5 s: the frames sent are bounded by --foxglove-fps
+    # times the wall time, and a fast pace left 0.1 s (97 frames once, on a quick host); 100 is
+    # more than the live backlog (64) and a socket buffer hold, so the monitor must have gone on.
+    server = servers.start(
+        "--scenario", "large-random", "--pace", "realtime:4", "--until", "2", "--snapshot-buffer", "256"
+    )  # fmt: skip
     monitor = Monitor(
         server, tmp_path, "--record", "--foxglove", "127.0.0.1:0", "--foxglove-fps", "1000",
         "--foxglove-max-points", "10000", "--timeout", "60",
