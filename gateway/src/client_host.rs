@@ -4,12 +4,14 @@
 //! answers, so that clients find the server alive exactly when it can answer them.
 
 use crate::history::History;
+use crate::link::Stream;
 use crate::relay::{self, ClientRelay};
 use crate::role::{Busy, Timing};
 use anyhow::Result;
 use sim_protocol::iceoryx2::active_request::ActiveRequest;
 use sim_protocol::iceoryx2::port::notifier::Notifier;
 use sim_protocol::iceoryx2::port::server::Server;
+use sim_protocol::iceoryx2::port::subscriber::Subscriber;
 use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::service::port_factory::server::ServerCreateError;
 use sim_protocol::iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
@@ -96,12 +98,35 @@ pub(crate) struct ClientHost {
     forwarded: Vec<Forwarded>,
     /// The last set-up failure, logged once.
     setup_error: Option<String>,
+    /// On a full stream, `control-relay/snapshots`: the newest snapshot again, from the
+    /// server's host, when this host's requests said it lacks it (`handover`).
+    handovers: Option<Subscriber<ipc::Service, [AgentState], SnapshotHeader>>,
 }
 
 impl ClientHost {
     /// Opens the relay topics; the instance's services follow once the server answers.
-    pub(crate) fn new(instance: &Instance, node: &Node<ipc::Service>, timing: Timing, far: String) -> Result<Self> {
+    pub(crate) fn new(
+        instance: &Instance,
+        node: &Node<ipc::Service>,
+        timing: Timing,
+        far: String,
+        stream: Stream,
+    ) -> Result<Self> {
+        // A port of this gateway's node, not the link's: the link carries the service here
+        // because a node of this host other than its own holds it.
+        let handovers = match stream {
+            Stream::Full => Some(
+                sim_protocol::relay_snapshot_service(node, instance)
+                    .map_err(|e| anyhow::anyhow!("control-relay/snapshots: {e}"))?
+                    .subscriber_builder()
+                    .buffer_size(1)
+                    .create()
+                    .map_err(|e| anyhow::anyhow!("control-relay/snapshots subscriber: {e:?}"))?,
+            ),
+            Stream::Light => None,
+        };
         Ok(ClientHost {
+            handovers,
             gateway: relay::gateway_id(),
             far,
             started: Instant::now(),
@@ -153,7 +178,49 @@ impl ClientHost {
         if let Some(s) = &mut self.served {
             s.history.tick(&s.services.snapshot, instance, link_node);
         }
+        self.take_handover(instance, link_node);
         busy
+    }
+
+    /// Publishes here the snapshot the server's host handed over, if it is newer than the one
+    /// held (another clients' host may have asked for it).
+    fn take_handover(&mut self, instance: &Instance, link_node: &Node<ipc::Service>) {
+        let Some(handovers) = &self.handovers else { return };
+        let mut newest = None;
+        loop {
+            match handovers.receive() {
+                Ok(Some(sample)) => newest = Some(sample),
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("cannot receive a snapshot handed over: {e:?}");
+                    break;
+                }
+            }
+        }
+        if let (Some(sample), Some(served)) = (newest, &mut self.served) {
+            if served.history.take_handover(&sample, instance, link_node) {
+                let _ = served.snapshot_event.notify();
+                info!("published step {} handed over by the server's host", sample.user_header().step);
+            }
+        }
+    }
+
+    /// The tag of this host's request `id`: which gateway asks, and which snapshot it holds
+    /// (see `handover`). It asks for missed snapshots only once its services are bridged and
+    /// its clients may find the server (a hand-over sooner would reach no one here).
+    fn tag(&self, id: u64) -> RelayTag {
+        let mut tag = RelayTag { gateway: self.gateway, id, ..RelayTag::default() };
+        if let Some(served) = &self.served {
+            tag.missed = served.history.missed();
+            if let Some((epoch, step)) = served.history.held_key() {
+                (tag.held_epoch, tag.held_step) = (epoch, step);
+                tag.flags |= RelayTag::HOLDS;
+            }
+            if self.handovers.is_some() && self.presence.is_some() {
+                tag.flags |= RelayTag::FULL;
+            }
+        }
+        tag
     }
 
     /// Wakes this host's readers again once data from the other host was ingested: the
@@ -203,7 +270,7 @@ impl ClientHost {
 
     /// Publishes a request for the server's host; false if it could not be sent.
     fn forward(&self, id: u64, request: ControlRequest) -> bool {
-        match self.relay.send(RelayTag { gateway: self.gateway, id }, request) {
+        match self.relay.send(self.tag(id), request) {
             Ok(()) => true,
             Err(e) => {
                 warn!("cannot relay a control request: {e:#}");

@@ -19,12 +19,24 @@ use sim_protocol::iceoryx2::service::port_factory::PortFactory as _;
 use sim_protocol::{AgentState, Instance, Side, SnapshotHeader};
 use tracing::warn;
 
-type Snapshots = PortFactory<ipc::Service, [AgentState], SnapshotHeader>;
+pub(crate) type Snapshots = PortFactory<ipc::Service, [AgentState], SnapshotHeader>;
+
+/// A snapshot as the gateways hold it: a borrowed sample, no copy.
+pub(crate) type HeldSnapshot = Sample<ipc::Service, [AgentState], SnapshotHeader>;
+
+/// Which snapshot a header is: (epoch, step).
+pub(crate) fn key_of(header: &SnapshotHeader) -> (u64, u64) {
+    (header.epoch, header.step)
+}
 
 /// The stand-in for the history of the link's publisher on one snapshot service.
 pub(crate) struct History {
     newest: Subscriber<ipc::Service, [AgentState], SnapshotHeader>,
-    held: Option<Sample<ipc::Service, [AgentState], SnapshotHeader>>,
+    held: Option<HeldSnapshot>,
+    /// The key of the last snapshot seen, for [`History::missed`].
+    last_seen: Option<(u64, u64)>,
+    /// Snapshots that never reached this gateway: gaps in the steps of one epoch.
+    missed: u64,
     /// Subscribers of the service at the last look.
     subscribers: usize,
     /// The last replay's publisher; replaced at each replay, so that its own history (an older
@@ -33,14 +45,57 @@ pub(crate) struct History {
 }
 
 impl History {
-    /// A subscriber of its own on `service` (one of the service's subscribers).
+    /// A subscriber of its own on `service` (one of the service's subscribers), with the
+    /// deepest queue the service allows (`--snapshot-buffer` of the server), so that a gap it
+    /// sees is one of the link's, not only its own slowness.
     pub(crate) fn new(service: &Snapshots) -> Result<Self> {
+        let depth = service.static_config().subscriber_max_buffer_size().max(1);
         let newest = service
             .subscriber_builder()
-            .buffer_size(1)
+            .buffer_size(depth)
             .create()
             .map_err(|e| anyhow::anyhow!("the gateway's snapshot subscriber: {e:?}"))?;
-        Ok(History { newest, held: None, subscribers: 0, replay: None })
+        Ok(History { newest, held: None, last_seen: None, missed: 0, subscribers: 0, replay: None })
+    }
+
+    /// The (epoch, step) of the newest snapshot held.
+    pub(crate) fn held_key(&self) -> Option<(u64, u64)> {
+        self.held.as_ref().map(|s| key_of(s.user_header()))
+    }
+
+    /// Snapshots that never reached this gateway so far (see [`History::tick`]).
+    pub(crate) fn missed(&self) -> u64 {
+        self.missed
+    }
+
+    /// Publishes `handed` (the newest snapshot, handed over by the server's host because this
+    /// host said it lacks it) here, if it is newer than the one held: a lockstep participant
+    /// waiting for that step gets it. Publishing makes it the held one at the next tick.
+    pub(crate) fn take_handover(
+        &mut self,
+        handed: &HeldSnapshot,
+        instance: &Instance,
+        link_node: &Node<ipc::Service>,
+    ) -> bool {
+        let key = key_of(handed.user_header());
+        let newer = match self.held_key() {
+            None => true,
+            Some((epoch, step)) => epoch != key.0 || step < key.1,
+        };
+        if !newer {
+            return false;
+        }
+        self.replay = None;
+        match publish_again(instance, link_node, handed) {
+            Ok(p) => {
+                self.replay = Some(p);
+                true
+            }
+            Err(e) => {
+                warn!("cannot publish the snapshot handed over: {e:#}");
+                false
+            }
+        }
     }
 
     /// Keeps the newest snapshot, and publishes it again when a subscriber appeared, from a
@@ -51,7 +106,18 @@ impl History {
         while self.newest.has_samples().unwrap_or(false) {
             self.held = None;
             match self.newest.receive() {
-                Ok(sample) => self.held = sample,
+                Ok(sample) => {
+                    if let Some(s) = &sample {
+                        let key = key_of(s.user_header());
+                        if let Some((epoch, step)) = self.last_seen {
+                            if epoch == key.0 && key.1 > step + 1 {
+                                self.missed += key.1 - step - 1;
+                            }
+                        }
+                        self.last_seen = Some(key);
+                    }
+                    self.held = sample;
+                }
                 Err(e) => {
                     warn!("cannot receive a snapshot: {e:?}");
                     break;
@@ -81,14 +147,32 @@ fn publish_again(
 ) -> Result<Publisher<ipc::Service, [AgentState], SnapshotHeader>> {
     let service = sim_protocol::snapshot_service(link_node, instance, Side::Client)
         .map_err(|e| anyhow::anyhow!("snapshot service: {e}"))?;
-    let publisher = service
+    let publisher = publisher_for(&service, held)?;
+    send_copy(&publisher, held)?;
+    Ok(publisher)
+}
+
+/// A publisher on `service` whose samples hold `snapshot`'s agents.
+pub(crate) fn publisher_for(
+    service: &Snapshots,
+    snapshot: &HeldSnapshot,
+) -> Result<Publisher<ipc::Service, [AgentState], SnapshotHeader>> {
+    service
         .publisher_builder()
-        .initial_max_slice_len(held.payload().len().max(1))
+        .initial_max_slice_len(snapshot.payload().len().max(1))
         .max_loaned_samples(1)
         .create()
-        .map_err(|e| anyhow::anyhow!("replay publisher: {e:?}"))?;
-    let mut sample = publisher.loan_slice_uninit(held.payload().len()).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-    *sample.user_header_mut() = *held.user_header();
-    sample.write_from_slice(held.payload()).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-    Ok(publisher)
+        .map_err(|e| anyhow::anyhow!("snapshot publisher: {e:?}"))
+}
+
+/// Publishes a copy of `snapshot` (header and agents) from `publisher`.
+pub(crate) fn send_copy(
+    publisher: &Publisher<ipc::Service, [AgentState], SnapshotHeader>,
+    snapshot: &HeldSnapshot,
+) -> Result<()> {
+    let mut sample =
+        publisher.loan_slice_uninit(snapshot.payload().len()).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+    *sample.user_header_mut() = *snapshot.user_header();
+    sample.write_from_slice(snapshot.payload()).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+    Ok(())
 }

@@ -78,6 +78,50 @@ fn carried(prefix: &str, name: &ServiceName, stream: Stream) -> bool {
     }
 }
 
+/// The services that steer the run and tell liveness: small messages that must never wait
+/// behind snapshots (a 4.8 MB snapshot at N = 10⁵ is 74 Zenoh batches), with their pattern.
+const CONTROL_SERVICES: [(&str, MessagingPattern); 6] = [
+    ("control-relay/requests", MessagingPattern::PublishSubscribe),
+    ("control-relay/responses", MessagingPattern::PublishSubscribe),
+    ("commands", MessagingPattern::PublishSubscribe),
+    ("acks", MessagingPattern::PublishSubscribe),
+    ("wake", MessagingPattern::Event),
+    ("snapshot", MessagingPattern::Event),
+];
+
+/// The Zenoh key expression of the link's channel for one service: the carrier names it
+/// `iox2/v1/channel/<service hash>/<fingerprint>` (`keys::channel` in
+/// iceoryx2-integrations-zenoh-link-carrier 0.10), the hash iceoryx2's of the name and pattern.
+fn channel_keys(name: &ServiceName, pattern: MessagingPattern) -> String {
+    use iceoryx2::service::service_hash::ServiceHash;
+    type Hasher = <ipc::Service as iceoryx2::service::Service>::ServiceNameHasher;
+    format!("iox2/v1/channel/{}/*", ServiceHash::new::<Hasher>(name, pattern).as_str())
+}
+
+/// Puts the instance's control services on their own Zenoh priority (`interactive_high`, above
+/// the snapshots' `data`), by a `qos/publication` entry appended to the config's own. Not
+/// `express` (unbatched): with it, requests forwarded for clients went unanswered in the
+/// two-host tests while the heartbeat's came back (Zenoh 1.10, not understood yet). Their congestion control stays `drop`: a stalled link never
+/// blocks the gateway's one loop (a `block` put that finds no free batch would wait up to
+/// `wait_before_close` and then close the session); a lost request is answered by the gateway's
+/// timeout and a lost snapshot handed over again (`control-relay/snapshots`).
+pub(crate) fn prioritise_control(zenoh: &mut zenoh::Config, instance: &Instance) -> Result<()> {
+    let mut keys = Vec::new();
+    for (leaf, pattern) in CONTROL_SERVICES {
+        let name = instance.service_name(leaf).map_err(|e| anyhow::anyhow!("{e}"))?;
+        keys.push(channel_keys(&name, pattern));
+    }
+    let mut entries: Vec<serde_json::Value> =
+        zenoh.get_json("qos/publication").ok().and_then(|j| serde_json::from_str(&j).ok()).unwrap_or_default();
+    entries.push(serde_json::json!({
+        "key_exprs": keys,
+        "config": { "priority": "interactive_high" },
+    }));
+    let list = serde_json::to_string(&entries).context("qos/publication as JSON")?;
+    zenoh.insert_json5("qos/publication", &list).map_err(|e| anyhow::anyhow!("qos/publication: {e}"))?;
+    Ok(())
+}
+
 /// The Zenoh configuration of `--zenoh-config FILE`, its `listen` and `connect` endpoints
 /// replaced by those of `--listen` and `--connect` when given.
 pub(crate) fn zenoh_config(file: &Path, listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
@@ -167,6 +211,33 @@ mod tests {
             let autoconnect = get("scouting/gossip/autoconnect");
             assert!(!autoconnect.contains("peer") && !autoconnect.contains("router"), "{file}: {autoconnect}");
         }
+    }
+
+    /// The priorities are keyed by the carrier's channel names: the hash must be iceoryx2's own
+    /// (a service's port factory tells it), or the entry would match nothing.
+    #[test]
+    fn control_services_get_their_own_priority_under_the_carriers_channel_keys() {
+        let prefix = format!("gwtest_qos_{}_", std::process::id());
+        let instance = Instance::new("qos", Some(&prefix)).expect("instance");
+        let node = instance.node("qos-test").expect("node");
+        let relay = sim_protocol::relay_request_service(&node, &instance).expect("relay service");
+        use iceoryx2::service::port_factory::PortFactory as _;
+        let name = instance.service_name("control-relay/requests").expect("name");
+        assert_eq!(
+            channel_keys(&name, MessagingPattern::PublishSubscribe),
+            format!("iox2/v1/channel/{}/*", relay.service_hash().as_str())
+        );
+        let mut config = zenoh::Config::from_json5(
+            "{ mode: \"peer\", qos: { publication: [ { key_exprs: [\"mine/**\"], config: { priority: \"data_low\" } } ] } }",
+        )
+        .expect("config");
+        prioritise_control(&mut config, &instance).expect("priorities");
+        let entries: serde_json::Value =
+            serde_json::from_str(&config.get_json("qos/publication").expect("qos")).expect("json");
+        assert_eq!(entries[0]["key_exprs"][0], "mine/**", "the user's own entry is kept first");
+        assert_eq!(entries[1]["config"]["priority"], "interactive_high");
+        assert_eq!(entries[1]["key_exprs"].as_array().map(Vec::len), Some(CONTROL_SERVICES.len()));
+        assert!(entries[1]["key_exprs"][0].as_str().is_some_and(|k| k.contains(relay.service_hash().as_str())));
     }
 
     #[test]

@@ -16,6 +16,7 @@
 //! PROTOCOL.md, section 3.6, is the contract; README.md, "Across hosts", shows how to run it.
 
 mod client_host;
+mod handover;
 mod history;
 mod link;
 mod logging;
@@ -92,7 +93,8 @@ fn run() -> Result<()> {
     logging::init();
     sim_protocol::signals::install(false);
     let instance = Instance::new(&cli.instance, cli.prefix.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let zenoh = link::zenoh_config(&cli.zenoh_config, &cli.listen, &cli.connect)?;
+    let mut zenoh = link::zenoh_config(&cli.zenoh_config, &cli.listen, &cli.connect)?;
+    link::prioritise_control(&mut zenoh, &instance)?;
     let timing = Timing {
         request_timeout: Duration::from_millis(cli.request_timeout_ms),
         liveness: Duration::from_millis(cli.liveness_ms),

@@ -39,7 +39,7 @@ pub(crate) fn run(
     let node = instance.node(&instance.gateway_node()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut host = match role {
         Role::Server => Host::Server(ServerHost::new(instance, &node, timing)?),
-        Role::Client => Host::Client(ClientHost::new(instance, &node, timing, far)?),
+        Role::Client => Host::Client(ClientHost::new(instance, &node, timing, far, stream)?),
     };
     // Local events (a snapshot on the server's host, a command or request on a clients' host)
     // wake the loop at once instead of at the next poll.

@@ -2,6 +2,7 @@
 //! the requests arriving on `control-relay/requests` and publishes each answer, under the
 //! request's tag, on `control-relay/responses`.
 
+use crate::handover::Keeper;
 use crate::relay::{self, ServerRelay};
 use crate::role::{Busy, Timing};
 use anyhow::Result;
@@ -48,6 +49,8 @@ pub(crate) struct ServerHost {
     queue: VecDeque<(RelayTag, ControlRequest, Instant)>,
     in_flight: Vec<InFlight>,
     timing: Timing,
+    /// The newest snapshot, for clients' hosts that missed it.
+    keeper: Keeper,
 }
 
 impl ServerHost {
@@ -60,6 +63,7 @@ impl ServerHost {
             queue: VecDeque::new(),
             in_flight: Vec::new(),
             timing,
+            keeper: Keeper::new(instance, node)?,
         })
     }
 
@@ -76,9 +80,13 @@ impl ServerHost {
             self.last_check = Some(now);
             self.follow_server(instance, node, link_node);
         }
+        self.keeper.tick(now);
         loop {
             match self.relay.receive() {
-                Ok(Some((tag, request))) => self.queue.push_back((tag, request, now)),
+                Ok(Some((tag, request))) => {
+                    busy.sent |= self.keeper.consider(&tag, now);
+                    self.queue.push_back((tag, request, now));
+                }
                 Ok(None) => break,
                 Err(e) => {
                     warn!("{e:#}");
@@ -110,6 +118,7 @@ impl ServerHost {
     /// creates new services).
     fn follow_server(&mut self, instance: &Instance, node: &Node<ipc::Service>, link_node: &Node<ipc::Service>) {
         let alive = instance.local_server_alive();
+        self.keeper.follow(instance, node, alive);
         match (&self.local, alive) {
             (None, true) => match open_local(instance, node, link_node) {
                 Ok(local) => {

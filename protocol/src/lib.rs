@@ -30,6 +30,7 @@
 //! | `summary` | publish-subscribe, history 1 | [`Summary`] | the server, every step while read |
 //! | `snapshot-thin` | publish-subscribe, history 1 | as `snapshot` | the server, every K steps after `thin-every K` |
 //! | `control-relay/requests`, `…/responses` | publish-subscribe | [`ControlRequest`], [`ControlResponse`] + [`RelayTag`] | `sim-gateway`s, carrying `control` between hosts |
+//! | `control-relay/snapshots` | publish-subscribe | as `snapshot` | the server's host's `sim-gateway`, the newest snapshot again for a clients' host that missed it |
 
 pub mod codes;
 pub mod csv_file;

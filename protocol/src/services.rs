@@ -390,6 +390,28 @@ pub fn relay_response_service(
     relay_service(node, instance, "control-relay/responses")
 }
 
+/// The third relay service, `control-relay/snapshots`: the gateway of the server's host hands a
+/// clients' host the newest snapshot again when that host's requests say it missed it (a
+/// gateway restarted there, a link outage, a snapshot dropped on the way), so that a lockstep
+/// participant there gets the step it waits for. Both gateways create it alike, one publisher
+/// a host; no history, and a subscriber keeps only the newest.
+pub fn relay_snapshot_service(
+    node: &Node<ipc::Service>,
+    instance: &Instance,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, [AgentState], SnapshotHeader>, ServiceError> {
+    Ok(node
+        .service_builder(&instance.service_name("control-relay/snapshots")?)
+        .publish_subscribe::<[AgentState]>()
+        .user_header::<SnapshotHeader>()
+        .max_publishers(RELAY_PORTS)
+        .max_subscribers(RELAY_PORTS)
+        .history_size(0)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()?)
+}
+
 /// A relay service of `T` tagged with a [`RelayTag`]: no history, a command queue's depth.
 fn relay_service<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,

@@ -405,14 +405,36 @@ wire_struct! {
     "spheretrack::RelayTag",
     /// The user header of a control request or response that two gateways carry between hosts
     /// (services `control-relay/requests` and `control-relay/responses`): which gateway asked,
-    /// and its number for the request, echoed in the response.
+    /// and its number for the request, echoed in the response. A clients' host's requests also
+    /// say which snapshot it holds, so that the server's host can hand over one it missed
+    /// (`control-relay/snapshots`).
     #[derive(Debug, Default, Eq)]
     pub struct RelayTag {
         /// The asking gateway (random per process, ≠ 0); each reads only its own responses.
         pub gateway: u64,
         /// The gateway's number for the request.
         pub id: u64,
+        /// Requests from a clients' host with [`RelayTag::HOLDS`]: the epoch of the newest
+        /// snapshot its gateway holds.
+        pub held_epoch: u64,
+        /// With [`RelayTag::HOLDS`]: that snapshot's step.
+        pub held_step: u64,
+        /// Requests from a clients' host: the snapshots that did not reach its gateway so far
+        /// (gaps in the steps of one epoch).
+        pub missed: u64,
+        /// [`RelayTag::HOLDS`] and [`RelayTag::FULL`]; other bits 0. Responses: 0.
+        pub flags: u32,
+        /// 0.
+        pub _pad: u32,
     }
+}
+
+impl RelayTag {
+    /// Flag: `held_epoch` and `held_step` name a snapshot the clients' host holds.
+    pub const HOLDS: u32 = 1;
+    /// Flag: the clients' host carries the full `snapshot` stream (not `--stream light`), so it
+    /// takes the newest snapshot again on `control-relay/snapshots` when it missed it.
+    pub const FULL: u32 = 2;
 }
 
 const _: () = {

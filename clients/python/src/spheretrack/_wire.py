@@ -18,7 +18,7 @@ SCHEMA = 3
 
 #: The protocol hash PROTOCOL.md states for schema 3. :data:`PROTOCOL_HASH` is computed from the
 #: mirrors; a test checks that the two agree.
-SPEC_PROTOCOL_HASH = 0xC94BAA7CBCDE7A46
+SPEC_PROTOCOL_HASH = 0xE368C7301641538B
 
 TEXT_LEN = 192
 NAME_LEN = 64
@@ -212,7 +212,15 @@ class RelayTag(_Wire):
     """The user header of a control request or response carried between two gateways."""
 
     _type_name_ = "spheretrack::RelayTag"
-    _fields_ = [("gateway", _u64), ("id", _u64)]
+    _fields_ = [
+        ("gateway", _u64),
+        ("id", _u64),
+        ("held_epoch", _u64),
+        ("held_step", _u64),
+        ("missed", _u64),
+        ("flags", _u32),
+        ("_pad", _u32),
+    ]
 
 
 #: Every wire type, in the order of PROTOCOL.md section 4 (the order of the canonical layout).
