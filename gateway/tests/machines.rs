@@ -499,3 +499,39 @@ fn lockstep_survives_an_outage_and_loss_on_the_link() {
     assert!(!journal.contains("evicted"), "nobody was evicted:\n{journal}");
     assert!(lab.replay().starts_with("identical"), "{}", lab.logs());
 }
+
+/// Finding 2: at N = 10⁵ (4.8 MB snapshots) on the full stream, snapshots were dropped on the way
+/// with no word, and each drop stalled lockstep until its deadline. Now every step reaches the
+/// monitor on B1 (a drop is handed over again, and counted on both sides), and the liveness of
+/// the server never lapses on B1 while megabytes cross.
+#[test]
+fn large_snapshots_in_lockstep_all_reach_the_other_machine() {
+    if let Some(why) = unavailable() {
+        return skip("machines: large snapshots", &why);
+    }
+    let mut lab = Lab::new("large", 1);
+    let server =
+        lab.server(&["--scenario", "large-random", "--set", "random.n=100000", "--pace", "lockstep", "--until", "1"]);
+    lab.gateway(0, "gateway-a", &[]);
+    lab.gateway(1, "gateway-b1", &[]);
+    let monitor = lab.client(
+        1,
+        "monitor",
+        "sim-monitor",
+        &["--lockstep", "--deadline-ms", "30000", "--timeout", "60", "--fit-window", "0,1"],
+    );
+    lab.wait_ok(monitor);
+    let out = lab.read("monitor.stdout");
+    assert!(out.contains("missed steps 0"), "{}", lab.logs());
+    let b1 = lab.read("gateway-b1.stderr");
+    assert!(
+        !b1.contains("now find the server") && !b1.contains("gone"),
+        "the server's liveness lapsed on B1:\n{}",
+        lab.logs()
+    );
+    let (ok, text) = lab.ctl(1, &["shutdown"]);
+    assert!(ok, "{text}");
+    lab.wait_ok(server);
+    let handovers = lab.read("gateway-a.stderr").matches("handed step").count();
+    eprintln!("large snapshots: {handovers} hand-overs; B1's log:\n{b1}");
+}
