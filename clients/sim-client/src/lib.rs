@@ -94,6 +94,23 @@ pub enum ClientError {
         /// The side that is silent, in the gateway's words.
         why: String,
     },
+    /// Whole snapshots of one stream did not come within the deadline, yet the server is
+    /// there: a summary newer than the last snapshot read came when asked for
+    /// ([`Connection::next_summary`]'s stream), or, with none read yet, it answered `status`.
+    /// Either this host does not get the stream (a
+    /// `sim-gateway --stream light` leaves the full `snapshot` out) or the server does not
+    /// publish it (`snapshot-thin` before a `thin-every`); `fix` says which and what to run.
+    #[error("no {what} within {waited:?}, yet the server is there (at step {step}): {fix}")]
+    NotCarried {
+        /// What was awaited.
+        what: &'static str,
+        /// How long.
+        waited: Duration,
+        /// The server's step, from its newest summary or status.
+        step: u64,
+        /// Why the stream is empty and what to run instead.
+        fix: &'static str,
+    },
     /// The server refused a control request.
     #[error("the server refused `{request}`: {message}")]
     Refused {
@@ -129,10 +146,12 @@ pub enum ClientError {
     #[error("the server stopped, stalled or died: {0}")]
     ServerLost(String),
     /// The server reached its `--until` and exited (`--exit-at-until`) after this client read
-    /// the snapshot of that step or a later one: a normal end, not a fault.
+    /// the snapshot (or summary) of that step or a later one, or, reading `snapshot-thin`
+    /// (whose steps need not include the until step), after the server's summaries showed the
+    /// run finished: a normal end, not a fault.
     #[error("the server finished its run at step {step} and exited")]
     Finished {
-        /// The last step this client read.
+        /// The last step this client read on the stream it waited on.
         step: u64,
     },
     /// The server removed this client from lockstep (the evict policy).
@@ -156,6 +175,74 @@ const GONE_CHECK: Duration = Duration::from_millis(200);
 
 /// How long a client behind a gateway waits for the gateway's account of a silence.
 const GATEWAY_ASKED: Duration = Duration::from_secs(1);
+
+/// How long a reader whose snapshots did not come waits for a summary, to tell a stream that is
+/// not carried from a server that is paused, stalled or gone. The server publishes a summary
+/// every step while the service has a subscriber, so a running server answers within a step.
+const SUMMARY_ASKED: Duration = Duration::from_secs(1);
+
+/// The fix when the full `snapshot` stream is empty while the server runs.
+const FULL_NOT_CARRIED: &str = "this host does not get the full `snapshot` stream (a `sim-gateway --stream light` carries only `summary` and `snapshot-thin`): read the summaries (`sim-monitor --summary`, `Connection::next_summary`) or the thin snapshots (`sim-ctl thin-every K`, then `sim-monitor --thin`, `Connection::next_thin_snapshot`)";
+
+/// The fix when `snapshot-thin` never had a snapshot.
+const THIN_OFF: &str =
+    "the server publishes no `snapshot-thin`: run `sim-ctl thin-every K` (the whole snapshot every K steps)";
+
+/// The fix when `snapshot-thin` stopped while the server steps on.
+const THIN_STOPPED: &str = "no `snapshot-thin` came while the server stepped on: `thin-every` was turned off (run `sim-ctl thin-every K` again) or K steps take longer than the deadline (a smaller K, or a longer --timeout)";
+
+/// A stream of whole snapshots: `snapshot`, every step, or `snapshot-thin`, every K steps after
+/// a `thin-every K` (both the same payload, read by the same wait).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stream {
+    Full,
+    Thin,
+}
+
+impl Stream {
+    fn what(self) -> &'static str {
+        match self {
+            Stream::Full => "snapshot",
+            Stream::Thin => "thin snapshot (snapshot-thin)",
+        }
+    }
+}
+
+/// What a summary says of the server's progress: its (epoch, step) and flags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Progress {
+    epoch: u64,
+    step: u64,
+    flags: u32,
+}
+
+impl Progress {
+    fn of(h: &SnapshotHeader) -> Self {
+        Progress { epoch: h.epoch, step: h.step, flags: h.flags }
+    }
+}
+
+/// Why a reader of `stream` that has read `last` (epoch, step) saw no snapshot within its
+/// deadline, given the newest summary it could get: the fix when the summary shows the stream
+/// empty while the server is there, `None` when a plain timeout says as much (no summary: the
+/// server is gone or stalled; one no newer than `last`: it is paused or stalled, and no stream
+/// would have more). A summary newer than `last` whose flags say paused or finished is a
+/// timeout too once something was read (the server stopped after it); with nothing read at all,
+/// the stream is empty whatever the run state, since history 1 hands a new subscriber the
+/// newest snapshot at once.
+fn not_carried(stream: Stream, last: Option<(u64, u64)>, summary: Option<Progress>) -> Option<&'static str> {
+    let s = summary?;
+    let newer = last.is_none_or(|(epoch, step)| s.epoch != epoch || s.step > step);
+    let stopped = s.flags & (sim_protocol::FLAG_PAUSED | sim_protocol::FLAG_FINISHED) != 0;
+    if !newer || (stopped && last.is_some()) {
+        return None;
+    }
+    Some(match (stream, last) {
+        (Stream::Full, _) => FULL_NOT_CARRIED,
+        (Stream::Thin, None) => THIN_OFF,
+        (Stream::Thin, Some(_)) => THIN_STOPPED,
+    })
+}
 
 fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ClientError {
     move |e| ClientError::Ipc(format!("{what}: {e:?}"))
@@ -256,6 +343,24 @@ impl Taken {
     }
 }
 
+/// A taken snapshot as a copy (a lent sample is copied out and let go).
+fn copied(taken: Taken) -> Snapshot {
+    match taken {
+        Taken::Copy(snapshot) => snapshot,
+        Taken::Lent(sample, received_ns) => {
+            Snapshot { header: *sample.user_header(), agents: sample.payload().to_vec(), received_ns }
+        }
+    }
+}
+
+/// A taken snapshot as a view, for a wait that was asked to lend.
+fn lent<'c>(taken: Taken) -> SnapshotView<'c> {
+    match taken {
+        Taken::Lent(sample, received_ns) => SnapshotView { sample, received_ns, connection: PhantomData },
+        Taken::Copy(_) => unreachable!("a copy only when one was asked for"),
+    }
+}
+
 /// A command's acknowledgement, its status decoded (the wire's [`CommandAck`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Ack {
@@ -293,6 +398,22 @@ impl Ack {
 struct SnapshotPorts {
     snapshots: Subscriber<ipc::Service, [AgentState], SnapshotHeader>,
     snapshot_event: Listener<ipc::Service>,
+}
+
+/// The `snapshot-thin` reader of a connection ([`Connection::open_thin`]).
+struct ThinReader {
+    /// Newest only (the service keeps one per subscriber).
+    snapshots: Subscriber<ipc::Service, [AgentState], SnapshotHeader>,
+    /// The server's summaries, newest only: between two thin snapshots they show a server that
+    /// steps without publishing any (`thin-every` off) apart from one that stalled, and the end
+    /// of a run whose until step is no multiple of K, which no thin snapshot carries. The server
+    /// computes them (a pass over the agents a step) only while someone subscribes; a gateway's
+    /// link, which carries `snapshot-thin` to other hosts, subscribes anyway.
+    progress: Subscriber<ipc::Service, Summary, ()>,
+    /// (epoch, step) of the last thin snapshot returned.
+    last: Option<(u64, u64)>,
+    /// The newest summary seen.
+    seen: Option<Progress>,
 }
 
 /// The ports of one connection.
@@ -452,6 +573,8 @@ pub struct Connection {
     /// Whether the server was reached through this host's `sim-gateway` (no server of the
     /// instance on this host at connect).
     via_gateway: bool,
+    /// The `snapshot-thin` reader, opened by [`Connection::open_thin`].
+    thin: Option<ThinReader>,
 }
 
 impl Connection {
@@ -528,6 +651,7 @@ impl Connection {
             summaries: None,
             last_summary: None,
             observed: None,
+            thin: None,
         };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
@@ -727,33 +851,101 @@ impl Connection {
 
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned, copied
     /// out of shared memory ([`Connection::next_snapshot_view`] reads it in place).
+    ///
+    /// When none comes in time while the server's summaries show it there, the error is
+    /// [`ClientError::NotCarried`]: this host does not get the full stream (behind a
+    /// `sim-gateway --stream light`, read [`Connection::next_summary`] or
+    /// [`Connection::next_thin_snapshot`] instead).
     pub fn next_snapshot(&mut self, timeout: Duration) -> Result<Snapshot, ClientError> {
-        match self.wait_snapshot(timeout, false)? {
-            Taken::Copy(snapshot) => Ok(snapshot),
-            Taken::Lent(sample, received_ns) => {
-                Ok(Snapshot { header: *sample.user_header(), agents: sample.payload().to_vec(), received_ns })
-            }
-        }
+        Ok(copied(self.wait_snapshot(Stream::Full, timeout, false)?))
     }
 
     /// The newest snapshot, waiting up to `timeout` for one newer than the last returned, read in
     /// place: zero-copy, released when the view is dropped (before the next call on the
-    /// connection, which the borrow enforces).
+    /// connection, which the borrow enforces). Fails as [`Connection::next_snapshot`].
     pub fn next_snapshot_view(&mut self, timeout: Duration) -> Result<SnapshotView<'_>, ClientError> {
-        match self.wait_snapshot(timeout, true)? {
-            Taken::Lent(sample, received_ns) => Ok(SnapshotView { sample, received_ns, connection: PhantomData }),
-            Taken::Copy(_) => unreachable!("a copy only when one was asked for"),
+        Ok(lent(self.wait_snapshot(Stream::Full, timeout, true)?))
+    }
+
+    /// Subscribes to `snapshot-thin` now (the first [`Connection::next_thin_snapshot`] does it
+    /// otherwise), and to the summaries that tell its silences apart (see
+    /// [`Connection::next_thin_snapshot`]).
+    pub fn open_thin(&mut self) -> Result<(), ClientError> {
+        if self.thin.is_some() {
+            return Ok(());
+        }
+        let service = sim_protocol::thin_snapshot_service(&self.node, &self.instance, Side::Client)
+            .map_err(|e| ClientError::Ipc(format!("snapshot-thin service: {e}")))?;
+        let snapshots = service.subscriber_builder().buffer_size(1).create().map_err(|e| match e {
+            // A fixed number, not --max-subscribers: each reserves two whole snapshots.
+            SubscriberCreateError::ExceedsMaxSupportedSubscribers => ClientError::Full {
+                limit: format!("its {} snapshot-thin readers", service.static_config().max_subscribers()),
+            },
+            e => ipc("snapshot-thin subscriber")(e),
+        })?;
+        let summaries = sim_protocol::summary_service(&self.node, &self.instance, Side::Client)
+            .map_err(|e| ClientError::Ipc(format!("summary service: {e}")))?;
+        let progress = summaries.subscriber_builder().buffer_size(1).create().map_err(|e| match e {
+            SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                full("summary subscribers", summaries.static_config().max_subscribers())
+            }
+            e => ipc("summary subscriber")(e),
+        })?;
+        self.thin = Some(ThinReader { snapshots, progress, last: None, seen: None });
+        Ok(())
+    }
+
+    /// The newest snapshot of `snapshot-thin` (the whole snapshot, every K steps once
+    /// `sim-ctl thin-every K` was sent: the stream that a `sim-gateway --stream light` carries
+    /// with the summaries), waiting up to `timeout` for one newer than the last returned,
+    /// copied out; subscribes first if [`Connection::open_thin`] was not called. Steps between
+    /// two thin snapshots are not counted in [`Connection::missed_steps`].
+    ///
+    /// [`ClientError::NotCarried`] when none comes in time while the server's summaries show it
+    /// there (no `thin-every` yet, or turned off); [`ClientError::Finished`] once the server
+    /// exited at its `--until` (`--exit-at-until`) after its summaries showed the run finished,
+    /// even when the until step is no multiple of K.
+    pub fn next_thin_snapshot(&mut self, timeout: Duration) -> Result<Snapshot, ClientError> {
+        self.open_thin()?;
+        Ok(copied(self.wait_snapshot(Stream::Thin, timeout, false)?))
+    }
+
+    /// [`Connection::next_thin_snapshot`], read in place as [`Connection::next_snapshot_view`]
+    /// reads `snapshot`.
+    pub fn next_thin_snapshot_view(&mut self, timeout: Duration) -> Result<SnapshotView<'_>, ClientError> {
+        self.open_thin()?;
+        Ok(lent(self.wait_snapshot(Stream::Thin, timeout, true)?))
+    }
+
+    /// The subscriber of `stream`.
+    fn subscriber(
+        &self,
+        stream: Stream,
+    ) -> Result<&Subscriber<ipc::Service, [AgentState], SnapshotHeader>, ClientError> {
+        match stream {
+            Stream::Full => Ok(&self.snap()?.snapshots),
+            Stream::Thin => Ok(&self.thin.as_ref().expect("opened before any wait on it").snapshots),
         }
     }
 
-    /// The newest snapshot in the queue (recording: the oldest unread), lent or copied.
-    fn take_newest(&mut self, lend: bool) -> Result<Option<Taken>, ClientError> {
+    /// (epoch, step) of the last snapshot of `stream` returned.
+    fn last_of(&self, stream: Stream) -> Option<(u64, u64)> {
+        match stream {
+            Stream::Full => self.last,
+            Stream::Thin => self.thin.as_ref().and_then(|t| t.last),
+        }
+    }
+
+    /// The newest snapshot of `stream` in its queue (recording: the oldest unread), lent or
+    /// copied.
+    fn take_newest(&mut self, stream: Stream, lend: bool) -> Result<Option<Taken>, ClientError> {
+        let recording = self.recording && stream == Stream::Full;
         let mut newest = None;
-        while let Some(sample) = self.snap()?.snapshots.receive().map_err(ipc("receive snapshot"))? {
+        while let Some(sample) = self.subscriber(stream)?.receive().map_err(ipc("receive snapshot"))? {
             if lend {
                 // The service lends one sample at a time: one is let go before the next is
                 // taken, and kept when it is the newest.
-                if self.recording || !self.snap()?.snapshots.has_samples().map_err(ipc("look for snapshots"))? {
+                if recording || !self.subscriber(stream)?.has_samples().map_err(ipc("look for snapshots"))? {
                     newest = Some(Taken::Lent(sample, sim_protocol::monotonic_ns()));
                     break;
                 }
@@ -761,7 +953,7 @@ impl Connection {
                 // Copied as it comes and let go at once; the last copy is the newest.
                 let (header, agents) = (*sample.user_header(), sample.payload().to_vec());
                 newest = Some(Taken::Copy(Snapshot { header, agents, received_ns: sim_protocol::monotonic_ns() }));
-                if self.recording {
+                if recording {
                     break;
                 }
             }
@@ -769,33 +961,42 @@ impl Connection {
         Ok(newest)
     }
 
-    /// Waits up to `timeout` for a snapshot newer than the last returned ([`Connection::take_newest`]).
-    fn wait_snapshot(&mut self, timeout: Duration, lend: bool) -> Result<Taken, ClientError> {
+    /// Waits up to `timeout` for a snapshot of `stream` newer than the last returned
+    /// ([`Connection::take_newest`]).
+    fn wait_snapshot(&mut self, stream: Stream, timeout: Duration, lend: bool) -> Result<Taken, ClientError> {
         let (start, mut turns) = (Instant::now(), 0u32);
         let mut looked = start;
+        let seen_before = self.thin.as_ref().and_then(|t| t.seen);
         loop {
-            if let Some(taken) = self.take_newest(lend)? {
+            if let Some(taken) = self.take_newest(stream, lend)? {
                 let key = taken.key();
-                if self.recording && self.last == Some(key) {
+                let last = self.last_of(stream);
+                if self.recording && stream == Stream::Full && last == Some(key) {
                     continue; // the history copy of one already read
                 }
-                if self.last != Some(key) {
-                    if let Some((epoch, step)) = self.last {
-                        if epoch == key.0 && key.1 > step + 1 {
-                            self.missed += key.1 - step - 1;
+                if last != Some(key) {
+                    match stream {
+                        Stream::Full => {
+                            if let Some((epoch, step)) = last {
+                                if epoch == key.0 && key.1 > step + 1 {
+                                    self.missed += key.1 - step - 1;
+                                }
+                            }
+                            self.last = Some(key);
                         }
+                        Stream::Thin => self.thin.as_mut().expect("opened before any wait on it").last = Some(key),
                     }
-                    self.last = Some(key);
                     return Ok(taken);
                 }
             }
+            self.watch_progress()?;
             self.check_evicted()?;
             if looked.elapsed() >= GONE_CHECK {
                 looked = Instant::now();
-                self.check_finished()?;
+                self.check_finished(stream)?;
             }
             let Some(left) = timeout.checked_sub(start.elapsed()) else {
-                return Err(self.timed_out("snapshot", timeout));
+                return Err(self.silence(stream, timeout, seen_before));
             };
             terminated()?;
             if self.wait.spins_after(start.elapsed()) {
@@ -811,15 +1012,95 @@ impl Connection {
         }
     }
 
+    /// Keeps the newest summary of a `snapshot-thin` reader's progress subscriber.
+    fn watch_progress(&mut self) -> Result<(), ClientError> {
+        let Some(thin) = self.thin.as_mut() else { return Ok(()) };
+        while let Some(sample) = thin.progress.receive().map_err(ipc("receive summary"))? {
+            thin.seen = Some(Progress::of(&sample.payload().header));
+        }
+        Ok(())
+    }
+
     /// [`ClientError::Finished`] once the server has exited after this client read the
-    /// snapshot of its until step (or a later one): `--exit-at-until` ends so.
-    fn check_finished(&self) -> Result<(), ClientError> {
-        match self.last {
-            Some((_, step)) if step >= self.info.until_step && !self.instance.server_alive() => {
+    /// snapshot of its until step (or a later one) on `stream`, or, on `snapshot-thin`, after
+    /// its summaries showed the run finished: `--exit-at-until` ends so. A server that exits
+    /// before (killed, or failed) is not finished: the wait goes on to its timeout.
+    fn check_finished(&self, stream: Stream) -> Result<(), ClientError> {
+        let until = self.info.until_step;
+        let read = self.last_of(stream).map(|(_, step)| step);
+        let ended = match stream {
+            Stream::Full => false,
+            Stream::Thin => self
+                .thin
+                .as_ref()
+                .and_then(|t| t.seen)
+                .is_some_and(|p| p.flags & sim_protocol::FLAG_FINISHED != 0 || p.step >= until),
+        };
+        match read {
+            Some(step) if (step >= until || ended) && !self.instance.server_alive() => {
                 Err(ClientError::Finished { step })
             }
             _ => Ok(()),
         }
+    }
+
+    /// Nothing on `stream` for `waited` (`seen_before`: a thin reader's newest summary when the
+    /// wait began): [`ClientError::NotCarried`] when a summary (or, with
+    /// nothing read yet, an answer to `status`) shows the server there all the same
+    /// ([`not_carried`]), else [`Connection::timed_out`].
+    fn silence(&mut self, stream: Stream, waited: Duration, seen_before: Option<Progress>) -> ClientError {
+        let last = self.last_of(stream);
+        let mut summary = match stream {
+            Stream::Full => self.ask_summary(last),
+            // Only a summary that came during this wait shows the server stepping now: the one
+            // seen before may be the last of a server that has stalled or exited since.
+            Stream::Thin => {
+                let _ = self.watch_progress();
+                let seen = self.thin.as_ref().and_then(|t| t.seen);
+                seen.filter(|s| Some(*s) != seen_before && self.instance.server_alive())
+            }
+        };
+        // Nothing read at all: a paused server publishes no summary (and has no history of
+        // them when nobody subscribed before), but its answer to `status` shows it there just
+        // as well, and a stream that ever had a snapshot would have handed it over (history 1).
+        if summary.is_none() && last.is_none() && self.instance.server_alive() {
+            if let Ok(resp) = self.request(ControlRequest::new(ControlKind::Status), GATEWAY_ASKED) {
+                if resp.ok == 1 {
+                    let st = resp.status;
+                    summary = Some(Progress { epoch: st.epoch, step: st.step, flags: st.flags });
+                }
+            }
+        }
+        match not_carried(stream, last, summary) {
+            Some(fix) => {
+                ClientError::NotCarried { what: stream.what(), waited, step: summary.map_or(0, |s| s.step), fix }
+            }
+            None => self.timed_out(stream.what(), waited),
+        }
+    }
+
+    /// The newest summary that comes within [`SUMMARY_ASKED`] to a subscriber opened for the
+    /// question (and dropped after, so that the server stops computing them), returned early
+    /// once one is newer than `last`; `None` when the server is gone or sends none.
+    fn ask_summary(&self, last: Option<(u64, u64)>) -> Option<Progress> {
+        if !self.instance.server_alive() {
+            return None;
+        }
+        let service = sim_protocol::summary_service(&self.node, &self.instance, Side::Client).ok()?;
+        let sub = service.subscriber_builder().buffer_size(1).create().ok()?;
+        let (start, mut newest) = (Instant::now(), None);
+        while start.elapsed() < SUMMARY_ASKED && terminated().is_ok() {
+            while let Ok(Some(sample)) = sub.receive() {
+                newest = Some(Progress::of(&sample.payload().header));
+            }
+            if newest.is_some_and(|p: Progress| last.is_none_or(|(epoch, step)| p.epoch != epoch || p.step > step)) {
+                break;
+            }
+            // The server notifies the snapshot event after each summary.
+            let snap = self.snap().ok()?;
+            let _ = snap.snapshot_event.timed_wait(|_| {}, Duration::from_millis(50));
+        }
+        newest
     }
 
     /// Nothing for `waited`: [`ClientError::Timeout`], or for a server reached through this
@@ -882,6 +1163,7 @@ impl Connection {
     pub fn next_summary(&mut self, timeout: Duration) -> Result<Summary, ClientError> {
         self.open_summaries()?;
         let start = Instant::now();
+        let mut looked = start;
         loop {
             let sub = self.summaries.as_ref().expect("subscribed above");
             if let Some(sample) = sub.receive().map_err(ipc("receive summary"))? {
@@ -893,6 +1175,15 @@ impl Connection {
                 return Ok(*sample.payload());
             }
             self.check_evicted()?;
+            // `--exit-at-until` after the summary of the until step was read: the end of the run.
+            if looked.elapsed() >= GONE_CHECK {
+                looked = Instant::now();
+                if let Some((_, step)) = self.last_summary {
+                    if step >= self.info.until_step && !self.instance.server_alive() {
+                        return Err(ClientError::Finished { step });
+                    }
+                }
+            }
             let Some(left) = timeout.checked_sub(start.elapsed()) else {
                 return Err(self.timed_out("summary", timeout));
             };
@@ -1099,4 +1390,63 @@ fn state_of(h: &SnapshotHeader, agents: &[AgentState]) -> Result<sim_core::State
 /// theory's predictions).
 pub fn model_spec(info: &RunInfo) -> Result<sim_core::ModelSpec, ClientError> {
     sim_protocol::model::model_spec(info).map_err(|e| ClientError::BadInfo(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim_protocol::{FLAG_FINISHED, FLAG_PAUSED};
+
+    fn at(epoch: u64, step: u64, flags: u32) -> Option<Progress> {
+        Some(Progress { epoch, step, flags })
+    }
+
+    /// Behind a `sim-gateway --stream light`: no snapshot ever, the summaries step on (or show a
+    /// paused server, which history 1 would have handed a snapshot of all the same).
+    #[test]
+    fn an_empty_full_stream_beside_summaries_names_the_light_readers() {
+        for flags in [0, FLAG_PAUSED] {
+            let fix = not_carried(Stream::Full, None, at(0, 120, flags)).expect("the stream is not carried");
+            assert!(fix.contains("--stream light") && fix.contains("--summary") && fix.contains("--thin"), "{fix}");
+            assert!(fix.contains("thin-every K"), "{fix}");
+        }
+        // Snapshots came, then stopped while the summaries went on.
+        assert_eq!(not_carried(Stream::Full, Some((0, 100)), at(0, 150, 0)), Some(FULL_NOT_CARRIED));
+        // A reset: the summary's epoch is newer though its step is not.
+        assert_eq!(not_carried(Stream::Full, Some((0, 100)), at(1, 0, 0)), Some(FULL_NOT_CARRIED));
+    }
+
+    #[test]
+    fn thin_snapshots_never_published_or_stopped_name_thin_every() {
+        assert_eq!(not_carried(Stream::Thin, None, at(0, 7, 0)), Some(THIN_OFF));
+        assert_eq!(not_carried(Stream::Thin, None, at(0, 7, FLAG_PAUSED)), Some(THIN_OFF));
+        assert_eq!(not_carried(Stream::Thin, Some((0, 50)), at(0, 900, 0)), Some(THIN_STOPPED));
+        for fix in [THIN_OFF, THIN_STOPPED] {
+            assert!(fix.contains("sim-ctl thin-every K"), "{fix}");
+        }
+    }
+
+    /// What a timeout already says: no summary (the server is gone or stalled), none newer than
+    /// the last snapshot read (paused or stalled, every stream alike), or a newer one that says
+    /// the run stopped after it.
+    #[test]
+    fn a_paused_stalled_or_gone_server_is_a_plain_timeout() {
+        for stream in [Stream::Full, Stream::Thin] {
+            assert_eq!(not_carried(stream, None, None), None);
+            assert_eq!(not_carried(stream, Some((0, 100)), None), None);
+            assert_eq!(not_carried(stream, Some((0, 100)), at(0, 100, FLAG_PAUSED)), None);
+            assert_eq!(not_carried(stream, Some((0, 100)), at(0, 90, 0)), None, "a stale history sample");
+            assert_eq!(not_carried(stream, Some((0, 100)), at(0, 105, FLAG_PAUSED)), None);
+            assert_eq!(not_carried(stream, Some((0, 100)), at(0, 105, FLAG_FINISHED)), None);
+        }
+    }
+
+    #[test]
+    fn not_carried_says_what_was_awaited_the_step_and_the_fix() {
+        let e = ClientError::NotCarried { what: "snapshot", waited: Duration::from_secs(2), step: 42, fix: THIN_OFF };
+        let text = e.to_string();
+        assert!(text.starts_with("no snapshot within 2s, yet the server is there (at step 42): "), "{text}");
+        assert!(text.ends_with(THIN_OFF), "{text}");
+        assert!(!lost(e).to_string().contains("stopped, stalled or died"), "lost() keeps it");
+    }
 }
