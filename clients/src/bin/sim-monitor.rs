@@ -18,7 +18,10 @@ const EXAMPLES: &str = r#"Examples:
   sim-monitor --lockstep --metrics m.csv          record every step (the server waits for it)
   sim-monitor --record --states s.csv             every step from the server's --snapshot-buffer
   sim-monitor --record --mcap run.mcap            the run for Foxglove: open run.mcap in it
-  sim-monitor --foxglove                          live in Foxglove: open ws://127.0.0.1:8765"#;
+  sim-monitor --foxglove                          live in Foxglove: open ws://127.0.0.1:8765
+  sim-monitor --summary                           behind sim-gateway --stream light: every step's metrics
+  sim-ctl thin-every 10; sim-monitor --thin --metrics m.csv
+                                                  behind sim-gateway --stream light: every 10th step recorded"#;
 
 /// sim-monitor: watch a running `sim-server serve` and record its metrics and states
 ///
@@ -66,8 +69,17 @@ struct Cli {
     /// Read the light stream instead of snapshots: the server's `summary` of every step (its
     /// header and d, d_p, energy, drift), as behind a `sim-gateway --stream light`. No
     /// recordings (they need the agents); the fit and the live line as usual.
-    #[arg(long, conflicts_with_all = ["metrics", "states", "record", "mcap", "foxglove"])]
+    #[arg(long, conflicts_with_all = ["metrics", "states", "record", "mcap", "foxglove", "thin"])]
     summary: bool,
+    /// Read `snapshot-thin` instead of snapshots: the whole snapshot every K steps, published
+    /// once `sim-ctl thin-every K` was sent. For a host behind `sim-gateway --stream light`,
+    /// which carries `summary` and `snapshot-thin` but not the full `snapshot`. The live line,
+    /// the fit and the recordings (--metrics, --states, --mcap, --foxglove) come from the thin
+    /// snapshots: a row per thin snapshot, so K is the recording interval (no --every). Not
+    /// with --lockstep (the server would wait for a reader that sees every K-th step) or
+    /// --record (every step is what thinning leaves out).
+    #[arg(long, conflicts_with_all = ["record", "lockstep", "every"])]
+    thin: bool,
     /// Record the run for Foxglove as MCAP (zstd chunks): `/agents` (a point cloud with the
     /// velocities), `/scene` (the sphere, the target and its trail, the agents' mean),
     /// `/metrics` (with the theory's envelope), `/commands` and `/acks`, and the run's
@@ -152,6 +164,11 @@ fn run() -> Result<ExitCode> {
     if cli.summary {
         return summaries(&cli, conn, &spec, (t0, t1));
     }
+    if cli.thin {
+        // Subscribed before the first wait, so that the server's summaries (which tell a run
+        // without thin snapshots, and its end, apart) are there from the start.
+        conn.open_thin()?;
+    }
     let every = ((cli.every / info.dt).round() as u64).max(1);
     let csv = |path: &Option<PathBuf>, header: &str| path.as_ref().map(|p| CsvFile::create(p, header)).transpose();
     let mut metrics = csv(&cli.metrics, &records::metrics_header())?;
@@ -181,7 +198,12 @@ fn run() -> Result<ExitCode> {
     let mut epoch = None;
     let mut newest: Option<(u64, f64, Metrics)> = None;
     let (step, t, m) = loop {
-        let snap = match conn.next_snapshot(cli.connect.timeout()) {
+        let next = if cli.thin {
+            conn.next_thin_snapshot(cli.connect.timeout())
+        } else {
+            conn.next_snapshot(cli.connect.timeout())
+        };
+        let snap = match next {
             Ok(s) => s,
             // `--exit-at-until`: the server left after the last step this monitor read.
             Err(sim_client::ClientError::Finished { .. }) if newest.is_some() => {
@@ -217,7 +239,8 @@ fn run() -> Result<ExitCode> {
         let p = predicted.get_or_insert_with(|| Prediction::new(&spec, m.energy));
         samples.push((h.t, m.d));
         newest = Some((h.step, h.t, m));
-        if h.step % every == 0 || snap.finished() {
+        // Thin snapshots are already the steps asked for (every K-th).
+        if cli.thin || h.step % every == 0 || snap.finished() {
             if let Some(r) = metrics.as_mut() {
                 r.append(|rows| records::write_metrics_row(rows, h.step, h.t, &m))?;
             }
@@ -266,10 +289,11 @@ fn run() -> Result<ExitCode> {
         // Complete rendezvous (Theorem 1): d decays at μ/2.
         match fit_decay_rate(samples.iter().copied(), t0, t1) {
             Some(f) => println!(
-                "decay rate {:.6} fitted on t in [{t0}, {}] ({} samples, every step read); predicted μ/2 {:.6}; ratio {:.4}",
+                "decay rate {:.6} fitted on t in [{t0}, {}] ({} samples, {}); predicted μ/2 {:.6}; ratio {:.4}",
                 f.rate,
                 t1.min(t),
                 f.samples,
+                if cli.thin { "the thin snapshots read" } else { "every step read" },
                 p.distance_rate,
                 f.rate / p.distance_rate
             ),
@@ -285,7 +309,12 @@ fn run() -> Result<ExitCode> {
             None => println!("sup d: no samples in t in [{t0}, {t1}] ({seen}); change --fit-window"),
         }
     }
-    println!("missed steps {}", conn.missed_steps());
+    if cli.thin {
+        // Thinning leaves steps out by design: what was read says more than a count of gaps.
+        println!("thin snapshots read {}", samples.len());
+    } else {
+        println!("missed steps {}", conn.missed_steps());
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -333,7 +362,13 @@ fn summaries(
                 break;
             }
         }
-        s = conn.next_summary(cli.connect.timeout()).map_err(lost)?;
+        s = match conn.next_summary(cli.connect.timeout()) {
+            Ok(next) => next,
+            // `--exit-at-until`: the server left after the summary of its until step (whose
+            // flag ends the loop above, unless it came after the server's exit was seen).
+            Err(sim_client::ClientError::Finished { .. }) => break,
+            Err(e) => return Err(lost(e).into()),
+        };
     }
     conn.leave_at_end();
     println!(
