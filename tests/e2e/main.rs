@@ -10,6 +10,8 @@ mod serve;
 mod cross_cpu;
 // Server and client processes together: the paper's claims, determinism, faults, figures.
 mod processes;
+// Readers of the light streams: `sim-monitor --thin`, streams not published, the end of a run.
+mod readers;
 // Faults a user causes: job control, stray signals, eviction, the soak.
 mod faults;
 // A journal on a full disk (a tmpfs the test mounts as root).
