@@ -36,9 +36,11 @@ from . import _wire as w
 from .errors import (
     ClosedError,
     Evicted,
+    Finished,
     Full,
     Incompatible,
     IpcError,
+    NotCarried,
     NotFound,
     Refused,
     ReleasedError,
@@ -75,6 +77,23 @@ _LIVENESS_PERIOD = 0.5
 _T = TypeVar("_T")
 # Summaries queued per subscriber (`sim_protocol::COMMAND_QUEUE`, the service's maximum).
 _SUMMARY_QUEUE = 256
+# How long a reader whose snapshots did not come waits for a summary, to tell a stream that is not
+# carried from a server that is paused, stalled or gone (a running server sends one a step).
+_SUMMARY_ASKED = 1.0
+# The fixes of NotCarried, in the Rust client's words (sim_client's FULL_NOT_CARRIED, THIN_OFF,
+# THIN_STOPPED), naming this package's calls.
+_FULL_NOT_CARRIED = (
+    "this host does not get the full `snapshot` stream (a `sim-gateway --stream light` carries only "
+    "`summary` and `snapshot-thin`): read the summaries (`Client.summary()`, `sim-monitor --summary`) or "
+    "the thin snapshots (`sim-ctl thin-every K`, then `Client.thin_snapshot()`, `sim-monitor --thin`)"
+)
+_THIN_OFF = "the server publishes no `snapshot-thin`: run `sim-ctl thin-every K` (the whole snapshot every K steps)"
+_THIN_STOPPED = (
+    "no `snapshot-thin` came while the server stepped on: `thin-every` was turned off (run "
+    "`sim-ctl thin-every K` again) or K steps take longer than the deadline (a smaller K, or a longer timeout)"
+)
+# (epoch, step, flags) of the server's progress, from a summary or a status.
+_Progress = tuple[int, int, int]
 # iceoryx2 errors (their ``args[0]`` is the Rust variant's name) that mean "no server yet".
 _ABSENT = {"DoesNotExist", "HangsInCreation", "IsMarkedForDestruction"}
 _U64 = 0xFFFFFFFFFFFFFFFF
@@ -88,6 +107,24 @@ def _monotonic_ns() -> int:
 def _variant(e: BaseException) -> str:
     """The iceoryx2 error variant of a binding exception (``'DoesNotExist'``)."""
     return str(e.args[0]) if e.args else type(e).__name__
+
+
+def _not_carried(stream: str, last: tuple[int, int] | None, summary: _Progress | None) -> str | None:
+    """Why a reader of ``stream`` (``snapshot`` or ``thin``) that has read ``last`` (epoch, step)
+    saw no snapshot within its deadline, given the newest summary it could get: the fix when the
+    summary shows the stream empty while the server is there, None when a plain timeout says as
+    much (as ``sim_client``'s ``not_carried``: a summary no newer than ``last``, or a newer one
+    flagged paused or finished once something was read, is a server that stopped)."""
+    if summary is None:
+        return None
+    epoch, step, flags = summary
+    newer = last is None or epoch != last[0] or step > last[1]
+    stopped = bool(flags & (w.Flag.PAUSED | w.Flag.FINISHED))
+    if not newer or (stopped and last is not None):
+        return None
+    if stream == "snapshot":
+        return _FULL_NOT_CARRIED
+    return _THIN_OFF if last is None else _THIN_STOPPED
 
 
 def _copy(struct_type: type[w._Wire], address: int) -> Any:
@@ -520,6 +557,9 @@ class _Ports:
         self.snapshots: Any = None
         self.snapshot_event: Any = None
         self.summaries: Any = None
+        # The snapshot-thin subscriber and the summaries (newest only) read beside it.
+        self.thin: Any = None
+        self.progress: Any = None
         self.commands: Any = None
         self.acks: Any = None
         self.control: Any = None
@@ -535,7 +575,8 @@ class _Ports:
         if self.current is not None:
             self.current.release()
             self.current = None
-        for name in ("snapshots", "snapshot_event", "summaries", "commands", "acks", "control", "wake"):
+        ports = ("snapshots", "thin", "progress", "snapshot_event", "summaries", "commands", "acks", "control", "wake")
+        for name in ports:
             port = getattr(self, name)
             setattr(self, name, None)
             if port is not None:
@@ -626,6 +667,9 @@ class Client:
         self._seq = 0
         self._last: tuple[int, int] | None = None
         self._last_summary: tuple[int, int] | None = None
+        self._last_thin: tuple[int, int] | None = None
+        # The newest summary a thin reader has seen: (epoch, step, flags).
+        self._seen: _Progress | None = None
         self.missed_steps = 0
         self._lockstep_ms: int | None = None
         self._evicted_at: int | None = None
@@ -846,8 +890,12 @@ class Client:
         returned snapshot first (the server lends each subscriber one sample at a time).
 
         Raises :class:`~spheretrack.errors.Evicted` when this lockstep participant was evicted,
-        :class:`~spheretrack.errors.ServerLost` when the server's process is gone,
-        :class:`~spheretrack.errors.Timeout` when it is alive but sent nothing newer.
+        :class:`~spheretrack.errors.ServerLost` when the server's process is gone
+        (:class:`~spheretrack.errors.Finished` when it exited at its ``--until`` after this
+        client read that step), :class:`~spheretrack.errors.Timeout` when it is alive but sent
+        nothing newer (:class:`~spheretrack.errors.NotCarried` when its summaries show it
+        stepping all the same: this host does not get the full stream, as behind a
+        ``sim-gateway --stream light``; read :meth:`summary` or :meth:`thin_snapshot`).
         A signal other than SIGINT/SIGTERM that interrupts the wait does not end it.
         """
         p = self._ports()
@@ -856,13 +904,15 @@ class Client:
         if p.current is not None:
             p.current.release()
             p.current = None
-        return self._wait("snapshot", timeout, lambda: self._receive(p))
+        return self._wait("snapshot", timeout, lambda: self._receive(p), stream="snapshot")
 
-    def _wait(self, what: str, timeout: float, take: Callable[[], _T | None]) -> _T:
+    def _wait(self, what: str, timeout: float, take: Callable[[], _T | None], stream: str = "") -> _T:
         """``take()`` until it returns something, waiting on the snapshot event (which the server
         notifies after each snapshot and summary) up to ``timeout`` seconds, with the liveness
-        and eviction checks of :meth:`snapshot`."""
+        and eviction checks of :meth:`snapshot`. ``stream`` (``snapshot``, ``thin`` or
+        ``summary``) is what is read, for the end of the run and the account of a silence."""
         p = self._ports()
+        seen_before = self._seen
         start = time.monotonic()
         deadline = start + timeout
         next_check = start + _LIVENESS_PERIOD
@@ -876,12 +926,17 @@ class Client:
             got = take()
             if got is not None:
                 return got
+            if stream == "thin":
+                self._watch_progress()
             now = time.monotonic()
             if now >= deadline:
-                raise self._silence(what, timeout)
+                raise self._silence(what, timeout, stream, seen_before)
             if now >= next_check:
                 next_check = now + _LIVENESS_PERIOD
                 if self._server_gone():
+                    ended = self._ended(stream)
+                    if ended is not None:
+                        raise Finished(ended)
                     raise ServerLost(f"its process is gone (no {what} for {now - start:.2f} s)")
             if now - start < self._spin:
                 continue  # poll again (wait="spin" or "hybrid")
@@ -898,28 +953,35 @@ class Client:
             if failure is not None and failure != "InterruptSignal":
                 raise IpcError(f"wait for a {what}: {failure}")
 
-    def _receive(self, p: _Ports) -> Snapshot | None:
-        """The newest sample (a recorder: the oldest unread one) as a snapshot if it is new, else
-        None."""
-        sample = p.snapshots.receive()
+    def _receive(self, p: _Ports, thin: bool = False) -> Snapshot | None:
+        """The newest sample of ``snapshot`` (a recorder: the oldest unread one) or of
+        ``snapshot-thin`` as a snapshot if it is new, else None."""
+        sub = p.thin if thin else p.snapshots
+        recording = self._recording and not thin
+        last = self._last_thin if thin else self._last
+        sample = sub.receive()
         while sample is not None:
-            if not self._recording and p.snapshots.has_samples():
+            if not recording and sub.has_samples():
                 # Newest only. One sample may be borrowed: drop this one before the next.
                 sample.delete()
-                sample = p.snapshots.receive()
+                sample = sub.receive()
                 continue
             header = _copy(w.SnapshotHeader, sample.user_header_ptr)
             key = (int(header.epoch), int(header.step))
-            if key != self._last:
+            if key != last:
                 break
             # Already returned: the history copy a new subscriber gets.
             sample.delete()
-            sample = p.snapshots.receive() if self._recording else None
+            sample = sub.receive() if recording else None
         if sample is None:
             return None
-        if self._last is not None and self._last[0] == key[0] and key[1] > self._last[1] + 1:
-            self.missed_steps += key[1] - self._last[1] - 1
-        self._last = key
+        if thin:
+            # Steps between thin snapshots are left out by design, not missed.
+            self._last_thin = key
+        else:
+            if self._last is not None and self._last[0] == key[0] and key[1] > self._last[1] + 1:
+                self.missed_steps += key[1] - self._last[1] - 1
+            self._last = key
         try:
             view = _view(sample, header)
         except BaseException:
@@ -1007,7 +1069,9 @@ class Client:
     def summary(self, timeout: float = 5.0) -> Summary:
         """The next :class:`Summary`, in order (the light stream: a reader behind a gateway gets
         every step's header and metrics without the agents), waiting up to ``timeout`` seconds;
-        subscribes first if :meth:`open_summaries` was not called. Raises as :meth:`snapshot`."""
+        subscribes first if :meth:`open_summaries` was not called. Raises as :meth:`snapshot`
+        (:class:`~spheretrack.errors.Finished` once the server exited after the summary of its
+        until step was read)."""
         self.open_summaries()
         p = self._ports()
 
@@ -1026,7 +1090,152 @@ class Client:
                     return s
                 # Sent again while lockstep waits (PROTOCOL.md section 9, rule 7): already returned.
 
-        return self._wait("summary", timeout, take)
+        return self._wait("summary", timeout, take, stream="summary")
+
+    # -- the thinned stream ---------------------------------------------------------------
+
+    def open_thin(self) -> None:
+        """Subscribes to ``snapshot-thin`` now (the first :meth:`thin_snapshot` does it
+        otherwise), and to the summaries that tell its silences apart, newest only (the server
+        computes them, a pass over the agents a step, while someone subscribes)."""
+        p = self._ports()
+        if p.thin is not None:
+            return
+        node = p.node
+
+        def name(leaf: str) -> Any:
+            return iox2.ServiceName.new(f"spheretrack/{self.instance}/{leaf}")
+
+        try:
+            thin = _open(
+                "snapshot-thin",
+                node.service_builder(name("snapshot-thin"))
+                .publish_subscribe(iox2.Slice[w.AgentState])
+                .user_header(w.SnapshotHeader),
+            )
+            summary = _open("summary", node.service_builder(name("summary")).publish_subscribe(w.Summary))
+            event = None
+            if p.snapshot_event is None:
+                event = _open("snapshot event", node.service_builder(name("snapshot")).event())
+        except _Absent:
+            raise IpcError("the server has no snapshot-thin service (a server older than the light stream?)") from None
+        p.services.extend([thin, summary])
+        p.thin = _port(
+            "snapshot-thin readers",
+            thin.static_config.max_subscribers,
+            "ExceedsMaxSupportedSubscribers",
+            thin.subscriber_builder().buffer_size(1),
+        )
+        p.progress = _port(
+            "summary subscribers",
+            summary.static_config.max_subscribers,
+            "ExceedsMaxSupportedSubscribers",
+            summary.subscriber_builder().buffer_size(1),
+        )
+        if event is not None:
+            p.services.append(event)
+            p.snapshot_event = _port(
+                "snapshot listeners",
+                event.static_config.max_listeners,
+                "ExceedsMaxSupportedListeners",
+                event.listener_builder(),
+            )
+
+    def thin_snapshot(self, timeout: float = 5.0) -> Snapshot:
+        """The newest snapshot of ``snapshot-thin``: the whole snapshot that the server publishes
+        every K steps once ``sim-ctl thin-every K`` was sent, the stream a ``sim-gateway --stream
+        light`` carries beside the summaries. Waits up to ``timeout`` seconds for one newer than
+        the last returned; subscribes first if :meth:`open_thin` was not called. The same
+        zero-copy view as :meth:`snapshot`, under the same rule: the previously returned
+        snapshot, of either stream, is released first. Steps between two thin snapshots are not
+        counted in ``missed_steps``.
+
+        Raises :class:`~spheretrack.errors.NotCarried` when none comes while the server is there
+        (no ``thin-every`` yet, or turned off), :class:`~spheretrack.errors.Finished` when the
+        server exited at its ``--until`` after its summaries showed the run finished (the until
+        step need not be a multiple of K), and otherwise as :meth:`snapshot`."""
+        self.open_thin()
+        p = self._ports()
+        if p.current is not None:
+            p.current.release()
+            p.current = None
+        return self._wait("thin snapshot (snapshot-thin)", timeout, lambda: self._receive(p, thin=True), stream="thin")
+
+    def _watch_progress(self) -> None:
+        """Keeps the newest summary of the thin reader's progress subscriber."""
+        p = self._p
+        if p.progress is None or p.closed:
+            return
+        while True:
+            sample = p.progress.receive()
+            if sample is None:
+                return
+            try:
+                h = _copy(w.Summary, sample.payload_ptr).header
+            finally:
+                sample.delete()
+            self._seen = (int(h.epoch), int(h.step), int(h.flags))
+
+    def _ended(self, stream: str) -> int | None:
+        """The last step read on ``stream`` if the run had reached its until step by then (or,
+        reading ``snapshot-thin``, if the server's summaries showed it finished); else None."""
+        last = {"snapshot": self._last, "thin": self._last_thin, "summary": self._last_summary}.get(stream)
+        if last is None or self._info is None:
+            return None
+        until = self._info.until_step
+        seen = self._seen
+        if last[1] >= until or (
+            stream == "thin" and seen is not None and (bool(seen[2] & w.Flag.FINISHED) or seen[1] >= until)
+        ):
+            return last[1]
+        return None
+
+    def _ask_summary(self, last: tuple[int, int] | None) -> _Progress | None:
+        """The newest summary that comes within ``_SUMMARY_ASKED`` to a subscriber opened for the
+        question and deleted after (so that the server stops computing them), returned early once
+        one is newer than ``last``."""
+        p = self._p
+        newest: _Progress | None = None
+        try:
+            service = _open(
+                "summary",
+                p.node.service_builder(iox2.ServiceName.new(f"spheretrack/{self.instance}/summary")).publish_subscribe(
+                    w.Summary
+                ),
+            )
+        except (SpheretrackError, _Absent):
+            return None
+        sub = None
+        try:
+            sub = service.subscriber_builder().buffer_size(1).create()
+            deadline = time.monotonic() + _SUMMARY_ASKED
+            while time.monotonic() < deadline:
+                sample = sub.receive()
+                while sample is not None:
+                    try:
+                        h = _copy(w.Summary, sample.payload_ptr).header
+                    finally:
+                        sample.delete()
+                    newest = (int(h.epoch), int(h.step), int(h.flags))
+                    sample = sub.receive()
+                if newest is not None and (last is None or newest[0] != last[0] or newest[1] > last[1]):
+                    break
+                # The server notifies the snapshot event after each summary.
+                if p.snapshot_event is not None:
+                    try:
+                        p.snapshot_event.timed_wait(iox2.Duration.from_secs_f64(0.05))
+                    except iox2.ListenerWaitError:
+                        pass
+                else:
+                    time.sleep(0.05)
+        except Exception:  # the binding raises its own types; a failed question is no answer
+            pass
+        finally:
+            # Ports before the node, always (the node may be dropped right after the error).
+            if sub is not None:
+                sub.delete()
+            del service
+        return newest
 
     # -- commands and acks ----------------------------------------------------------------
 
@@ -1171,14 +1380,45 @@ class Client:
             self._asking_gateway = False
         return None if reply.ok else f"the sim-gateway on this host says: {reply.message}"
 
-    def _silence(self, what: str, waited: float) -> SpheretrackError:
+    def _silence(
+        self, what: str, waited: float, stream: str = "", seen_before: _Progress | None = None
+    ) -> SpheretrackError:
         if self._server_gone():
             return ServerLost(f"no {what} for {waited:g} s and its process is gone")
+        if stream in ("snapshot", "thin") and not self._asking_gateway:
+            not_carried = self._not_carried(what, waited, stream, seen_before)
+            if not_carried is not None:
+                return not_carried
         if self._via_gateway and not self._asking_gateway:
             why = self._gateway_account()
             if why is not None:
                 return Unreachable(what, waited, why)
         return Timeout(what, waited)
+
+    def _not_carried(self, what: str, waited: float, stream: str, seen_before: _Progress | None) -> NotCarried | None:
+        """:class:`NotCarried` when a summary (or, with nothing read yet, an answer to
+        ``status``) shows the server there although ``stream`` brought nothing
+        (:func:`_not_carried`)."""
+        last = self._last if stream == "snapshot" else self._last_thin
+        if stream == "snapshot":
+            summary = self._ask_summary(last)
+        else:
+            # Only a summary that came during this wait shows the server stepping now.
+            self._watch_progress()
+            summary = self._seen if self._seen != seen_before else None
+        if summary is None and last is None:
+            # A paused server publishes no summary, but answers; and a stream that ever had a
+            # snapshot would have handed it over at once (history 1).
+            try:
+                reply = self.request(w.ControlKind.STATUS, timeout=1.0, check=False)
+            except SpheretrackError:
+                reply = None
+            if reply is not None and reply.ok:
+                summary = (reply.status.epoch, reply.status.step, int(reply.status.flags))
+        fix = _not_carried(stream, last, summary)
+        if fix is None or summary is None:
+            return None
+        return NotCarried(what, waited, summary[1], fix)
 
     def __repr__(self) -> str:
         state = "closed" if self.closed else f"step {self._last[1]}" if self._last else "connected"

@@ -120,6 +120,34 @@ class Unreachable(ServerLost):
         SpheretrackError.__init__(self, f"no {what} from the server within {waited:g} s: {why}")
 
 
+class NotCarried(Timeout):
+    """Whole snapshots of one stream did not come within the deadline, yet the server is there
+    (a summary newer than the last snapshot read came when asked for, or, with none read, it
+    answered ``status``): this host does not get the stream (a ``sim-gateway --stream light``
+    leaves ``snapshot`` out) or the server does not publish it (``snapshot-thin`` before
+    ``thin-every``). ``fix`` says which and what to use instead. A :class:`Timeout`, so code
+    that handles timeouts still handles it."""
+
+    def __init__(self, what: str, waited: float, step: int, fix: str) -> None:
+        self.what = what
+        self.waited = waited
+        self.step = step
+        self.fix = fix
+        SpheretrackError.__init__(self, f"no {what} within {waited:g} s, yet the server is there (at step {step}): {fix}")
+
+
+class Finished(ServerLost):
+    """The server reached its ``--until`` and exited (``--exit-at-until``) after this client
+    read the snapshot (or summary) of that step, or, reading ``snapshot-thin``, after the
+    server's summaries showed the run finished: a normal end, not a fault. A
+    :class:`ServerLost` (the server is gone), so code that handles that still handles it."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+        self.detail = f"it finished its run at step {step} and exited"
+        SpheretrackError.__init__(self, f"the server finished its run at step {step} and exited")
+
+
 class Evicted(SpheretrackError):
     """The server removed this client from lockstep (policy evict) because it missed its
     deadline; the server goes on without it."""
