@@ -25,6 +25,12 @@
 //! [`Connection::next_snapshot_view`] reads a snapshot in the server's shared memory without a
 //! copy (the view borrows the connection, so it is released before the next call);
 //! [`Connection::next_snapshot`] copies it out. `examples/controller.rs` is a whole controller.
+//!
+//! Behind a `sim-gateway --stream light`, which leaves the full `snapshot` out, the light
+//! streams are [`Connection::next_summary`] (every step's header and metrics) and
+//! [`Connection::next_thin_snapshot`] (the whole snapshot every K steps after `thin-every K`);
+//! a reader of a stream that does not come while the server is there gets
+//! [`ClientError::NotCarried`], which names the one to use.
 
 use sim_protocol::iceoryx2::port::client::Client as RrClient;
 use sim_protocol::iceoryx2::port::listener::Listener;
@@ -97,9 +103,9 @@ pub enum ClientError {
     /// Whole snapshots of one stream did not come within the deadline, yet the server is
     /// there: a summary newer than the last snapshot read came when asked for
     /// ([`Connection::next_summary`]'s stream), or, with none read yet, it answered `status`.
-    /// Either this host does not get the stream (a
-    /// `sim-gateway --stream light` leaves the full `snapshot` out) or the server does not
-    /// publish it (`snapshot-thin` before a `thin-every`); `fix` says which and what to run.
+    /// Either this host does not get the stream (a `sim-gateway --stream light` leaves the
+    /// full `snapshot` out) or the server does not publish it (`snapshot-thin` before a
+    /// `thin-every`); `fix` says which and what to run.
     #[error("no {what} within {waited:?}, yet the server is there (at step {step}): {fix}")]
     NotCarried {
         /// What was awaited.
