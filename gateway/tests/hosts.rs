@@ -385,6 +385,12 @@ fn a_light_stream_carries_a_summary_of_every_step_and_thin_snapshots_on_request(
         .subscriber_builder()
         .create()
         .expect("thin subscriber");
+    // A reader of the full stream there is told what this host carries, not that the server died.
+    let plain = h.client("plain", "sim-monitor", true, &["--timeout", "2"]);
+    let status = h.children[plain].wait(WATCHDOG);
+    assert_eq!(status.code(), Some(2), "{}", h.logs());
+    let err = h.read("plain.stderr");
+    assert!(err.contains("does not get the full `snapshot` stream") && err.contains("--summary"), "{err}");
     let monitor = h.client("monitor", "sim-monitor", true, &["--summary", "--lockstep", "--timeout", "20"]);
     h.wait_ok(monitor);
     let out = h.read("monitor.stdout");
