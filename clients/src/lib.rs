@@ -44,9 +44,10 @@ pub struct ConnectArgs {
     #[arg(long, default_value = "10", value_name = "SECONDS", value_parser = seconds)]
     pub connect_timeout: f64,
     /// Seconds to wait for each snapshot once connected: a dead or stalled server is reported
-    /// after this long.
-    #[arg(long, default_value = "5", value_name = "SECONDS", value_parser = seconds)]
-    pub timeout: f64,
+    /// after this long. Default 5, or 15 when the server is reached through this host's
+    /// `sim-gateway` (to ride through a link outage or a gateway restart).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds)]
+    pub timeout: Option<f64>,
     /// How to wait for snapshots: block (no CPU while waiting), spin (a core busy, a snapshot
     /// seen within a µs) or hybrid[:US] (spin that long, then block).
     // `[:US]` is help text for clap (an optional part), not a rustdoc link.
@@ -55,10 +56,28 @@ pub struct ConnectArgs {
     pub wait: WaitStrategy,
 }
 
+/// The snapshot timeout and the lockstep deadline when not given, on one host and across a
+/// gateway (README, "Across hosts"): across, they cover an outage or a gateway restart of some
+/// seconds, which the server's host hands the missed snapshot over after.
+pub const DEFAULT_TIMEOUT_S: (f64, f64) = (5.0, 15.0);
+/// See [`DEFAULT_TIMEOUT_S`].
+pub const DEFAULT_DEADLINE_MS: (u64, u64) = (2000, 10_000);
+
+/// The default of a pair ([`DEFAULT_TIMEOUT_S`], [`DEFAULT_DEADLINE_MS`]) for `conn`.
+fn by_link<T: Copy>(conn: &Connection, (local, across): (T, T)) -> T {
+    if conn.via_gateway() {
+        across
+    } else {
+        local
+    }
+}
+
 impl ConnectArgs {
-    /// The snapshot timeout as a duration.
-    pub fn timeout(&self) -> Duration {
-        Duration::from_secs_f64(self.timeout.clamp(0.001, 86_400.0))
+    /// The snapshot timeout as a duration: `--timeout`, or the default for how `conn` reached
+    /// the server ([`DEFAULT_TIMEOUT_S`]).
+    pub fn timeout(&self, conn: &Connection) -> Duration {
+        let seconds = self.timeout.unwrap_or_else(|| by_link(conn, DEFAULT_TIMEOUT_S));
+        Duration::from_secs_f64(seconds.clamp(0.001, 86_400.0))
     }
 
     /// Connects as `client_id`.
@@ -85,9 +104,10 @@ pub struct LockstepArgs {
     /// Join the server's lockstep: it waits for this client every step.
     #[arg(long)]
     pub lockstep: bool,
-    /// How long the server waits for this client each step.
-    #[arg(long, default_value_t = 2000, value_name = "MS")]
-    pub deadline_ms: u64,
+    /// How long the server waits for this client each step. Default 2000, or 10000 when the
+    /// server is reached through this host's `sim-gateway`.
+    #[arg(long, value_name = "MS")]
+    pub deadline_ms: Option<u64>,
     /// What the server does when the deadline passes: hold, pause, evict or abort.
     #[arg(long, default_value = "evict", value_parser = |s: &str| TimeoutPolicy::from_name(s).ok_or(format!("policy `{s}`: use hold, pause, evict or abort")))]
     pub policy: TimeoutPolicy,
@@ -97,7 +117,8 @@ impl LockstepArgs {
     /// Joins if `--lockstep` was given.
     pub fn join_if_asked(&self, conn: &mut Connection) -> Result<(), ClientError> {
         if self.lockstep {
-            conn.join(Duration::from_millis(self.deadline_ms.max(1)), self.policy)?;
+            let ms = self.deadline_ms.unwrap_or_else(|| by_link(conn, DEFAULT_DEADLINE_MS));
+            conn.join(Duration::from_millis(ms.max(1)), self.policy)?;
         }
         Ok(())
     }

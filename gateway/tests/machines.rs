@@ -530,7 +530,7 @@ fn large_snapshots_in_lockstep_all_reach_the_other_machine() {
         lab.logs()
     );
     let (ok, text) = lab.ctl(1, &["shutdown"]);
-    assert!(ok, "{text}");
+    assert!(ok, "{text}\n{}", lab.logs());
     lab.wait_ok(server);
     let handovers = lab.read("gateway-a.stderr").matches("handed step").count();
     eprintln!("large snapshots: {handovers} hand-overs; B1's log:\n{b1}");

@@ -1130,6 +1130,12 @@ impl Connection {
         ClientError::Unreachable { what, waited, why }
     }
 
+    /// Whether the server was reached through this host's `sim-gateway` (no server of the
+    /// instance on this host at connect).
+    pub fn via_gateway(&self) -> bool {
+        self.via_gateway
+    }
+
     /// Whether the server's process (or a gateway standing for it) is still there.
     pub fn server_alive(&self) -> bool {
         self.instance.server_alive()

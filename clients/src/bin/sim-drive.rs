@@ -136,7 +136,7 @@ fn run() -> Result<ExitCode> {
     // The last step an input was sent for (in this epoch).
     let mut sent_through: Option<u64> = None;
     loop {
-        let (h, finished) = match conn.next_snapshot(cli.connect.timeout()) {
+        let (h, finished) = match conn.next_snapshot(cli.connect.timeout(&conn)) {
             Ok(snap) => (snap.header, snap.finished()),
             // `--exit-at-until`: the server left after the last step this controller read.
             Err(sim_client::ClientError::Finished { .. }) => break,

@@ -68,7 +68,7 @@ fn run() -> Result<ExitCode> {
     let a = info.target_a;
     conn.join(Duration::from_secs(5), TimeoutPolicy::Evict)?;
     let (mut snapshot, mut ack, mut round_trip) = (histogram(), histogram(), histogram());
-    let timeout = cli.connect.timeout();
+    let timeout = cli.connect.timeout(&conn);
     let warmup = 100;
     let mut seen = Vec::new();
     let mut previous: Option<u64> = None;

@@ -199,9 +199,9 @@ fn run() -> Result<ExitCode> {
     let mut newest: Option<(u64, f64, Metrics)> = None;
     let (step, t, m) = loop {
         let next = if cli.thin {
-            conn.next_thin_snapshot(cli.connect.timeout())
+            conn.next_thin_snapshot(cli.connect.timeout(&conn))
         } else {
-            conn.next_snapshot(cli.connect.timeout())
+            conn.next_snapshot(cli.connect.timeout(&conn))
         };
         let snap = match next {
             Ok(s) => s,
@@ -333,7 +333,7 @@ fn summaries(
     } else {
         conn.register(cli.id)?;
     }
-    let first = conn.next_summary(cli.connect.timeout()).map_err(lost)?;
+    let first = conn.next_summary(cli.connect.timeout(&conn)).map_err(lost)?;
     let mut samples: Vec<(f64, f64)> = Vec::new();
     let mut last_print = Instant::now();
     let (mut last, mut missed) = (None::<(u64, u64)>, 0u64);
@@ -362,7 +362,7 @@ fn summaries(
                 break;
             }
         }
-        s = match conn.next_summary(cli.connect.timeout()) {
+        s = match conn.next_summary(cli.connect.timeout(&conn)) {
             Ok(next) => next,
             // `--exit-at-until`: the server left after the summary of its until step (whose
             // flag ends the loop above, unless it came after the server's exit was seen).
