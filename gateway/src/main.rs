@@ -30,6 +30,7 @@ use anyhow::Result;
 use clap::Parser;
 use link::Stream;
 use role::{Role, Timing};
+use sim_protocol::wait::WaitStrategy;
 use sim_protocol::Instance;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -86,6 +87,14 @@ struct Cli {
     /// The longest the gateway sleeps between two looks at the link when nothing woke it.
     #[arg(long, default_value_t = 10, value_name = "MS")]
     poll_ms: u64,
+    /// How the loop waits for the next message: block (sleep until woken: no CPU while idle, a
+    /// wake-up of tens of µs per message on each side), spin (poll all the time: a core busy)
+    /// or hybrid[:US] (poll that long after the last message, then block). BENCHMARKS.md,
+    /// "Across hosts", has what each costs.
+    // `[:US]` is help text for clap (an optional part), not a rustdoc link.
+    #[allow(rustdoc::broken_intra_doc_links)]
+    #[arg(long, default_value = "block", value_parser = WaitStrategy::parse)]
+    wait: WaitStrategy,
 }
 
 fn run() -> Result<()> {
@@ -99,7 +108,7 @@ fn run() -> Result<()> {
         request_timeout: Duration::from_millis(cli.request_timeout_ms),
         liveness: Duration::from_millis(cli.liveness_ms),
     };
-    main_loop::run(&instance, zenoh, cli.role, cli.stream, timing, Duration::from_millis(cli.poll_ms.max(1)))
+    main_loop::run(&instance, zenoh, cli.role, cli.stream, timing, Duration::from_millis(cli.poll_ms.max(1)), cli.wait)
 }
 
 fn main() -> ExitCode {

@@ -1,7 +1,9 @@
 //! The gateway's one loop, for both roles: it opens the link and the role on this host, then
 //! turns until SIGINT or SIGTERM. Each turn lets the link discover services (every
 //! [`DISCOVERY`]) and carry samples, gives the role its turn, and sleeps on the link's wake-up
-//! for at most `--poll-ms` (less while the role waits for an answer that comes unannounced).
+//! for at most `--poll-ms` (less while the role waits for an answer that comes unannounced);
+//! with `--wait spin` or `hybrid`, it polls instead while there was activity within the budget,
+//! which saves a wake-up on each side of each message.
 
 use crate::client_host::ClientHost;
 use crate::link::{self, Stream};
@@ -9,6 +11,7 @@ use crate::role::{Role, Timing};
 use crate::server_host::ServerHost;
 use crate::wake;
 use anyhow::Result;
+use sim_protocol::wait::WaitStrategy;
 use sim_protocol::Instance;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
@@ -32,6 +35,7 @@ pub(crate) fn run(
     stream: Stream,
     timing: Timing,
     poll: Duration,
+    strategy: WaitStrategy,
 ) -> Result<()> {
     let far = link::far_side(&zenoh);
     let mut link = link::open(instance, zenoh, stream)?;
@@ -50,6 +54,7 @@ pub(crate) fn run(
     let _forwarder = wake::forward(instance, local_event, link.node().id());
     info!(instance = %instance.name, ?role, ?stream, "gateway running");
 
+    let (mut last_activity, mut turns) = (Instant::now(), 0u32);
     let mut last_discovery: Option<Instant> = None;
     let mut discovery_errors = 0u64;
     let mut propagate_errors = 0u64;
@@ -82,12 +87,23 @@ pub(crate) fn run(
         if busy.sent {
             let _ = link.propagate();
         }
-        let wait = if busy.waiting { poll.min(Duration::from_micros(200)) } else { poll };
         let mut woke = false;
-        match link_wake.timed_wait(|_| woke = true, wait) {
-            Ok(_) => {}
-            // An interrupted wait is simply over; the loop looks for a termination request.
-            Err(e) => tracing::debug!("link wait: {e:?}"),
+        if strategy.spins_after(last_activity.elapsed()) {
+            // Polling: the next look at the link comes at once, without a wake-up's latency.
+            if let Err(e) = link_wake.try_wait(|_| woke = true) {
+                tracing::debug!("link wake: {e:?}");
+            }
+            sim_protocol::wait::spin_turn(&mut turns);
+        } else {
+            let wait = if busy.waiting { poll.min(Duration::from_micros(200)) } else { poll };
+            match link_wake.timed_wait(|_| woke = true, wait) {
+                Ok(_) => {}
+                // An interrupted wait is simply over; the loop looks for a termination request.
+                Err(e) => tracing::debug!("link wait: {e:?}"),
+            }
+        }
+        if woke || busy.sent {
+            last_activity = Instant::now();
         }
         if woke {
             // The link wakes on data from the other host: after it is ingested, wake the local

@@ -51,6 +51,8 @@ pub(crate) struct ServerHost {
     timing: Timing,
     /// The newest snapshot, for clients' hosts that missed it.
     keeper: Keeper,
+    /// Liveness checks in a row that did not see the server's node.
+    unseen: u32,
 }
 
 impl ServerHost {
@@ -64,6 +66,7 @@ impl ServerHost {
             in_flight: Vec::new(),
             timing,
             keeper: Keeper::new(instance, node)?,
+            unseen: 0,
         })
     }
 
@@ -117,7 +120,11 @@ impl ServerHost {
     /// Opens the server's ports when its node appears, drops them when it goes (the next server
     /// creates new services).
     fn follow_server(&mut self, instance: &Instance, node: &Node<ipc::Service>, link_node: &Node<ipc::Service>) {
-        let alive = instance.local_server_alive();
+        // Gone only when missing from two listings in a row: a lone miss of a live server was
+        // seen once in the tests on a loaded machine (requests refused as if it had died).
+        let seen = instance.local_server_alive();
+        self.unseen = if seen { 0 } else { self.unseen.saturating_add(1) };
+        let alive = seen || (self.local.is_some() && self.unseen < 2);
         self.keeper.follow(instance, node, alive);
         match (&self.local, alive) {
             (None, true) => match open_local(instance, node, link_node) {
