@@ -313,7 +313,8 @@ fn the_monitor_of_a_practical_run_shows_the_bound_not_a_predicted_rate() {
     let prefix = unique_prefix("monitor_practical");
     remove_prefix(&prefix);
     let at = ["--instance", "p", "--prefix", &prefix];
-    let mut serve = vec!["serve", "--scenario", "paper-practical", "--until", "42", "--exit-at-until"];
+    // 20 units of time inside the window [40, 150], so that live lines come from it however fast the run.
+    let mut serve = vec!["serve", "--scenario", "paper-practical", "--until", "60", "--exit-at-until"];
     serve.extend_from_slice(&["--pace", "lockstep", "--min-participants", "1"]);
     serve.extend_from_slice(&at);
     let mut server = ChildGuard::spawn(&dir, "server", "sim-server", &serve);
