@@ -78,6 +78,9 @@ impl History {
         link_node: &Node<ipc::Service>,
     ) -> bool {
         let key = key_of(handed.user_header());
+        // Another epoch counts as newer: a reset or restore, or a new server, whose epochs start
+        // at 0 again. The server's host hands over only a snapshot that has been its newest for
+        // 250 ms, so an older epoch does not come after a newer one.
         let newer = match self.held_key() {
             None => true,
             Some((epoch, step)) => epoch != key.0 || step < key.1,
