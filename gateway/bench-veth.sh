@@ -17,8 +17,19 @@ bin=$PWD/target/release
 gw=$PWD/gateway/target/release
 work=$(mktemp -d /tmp/bench-veth.XXXXXX)
 pids=()
+# Every process in the machines' network namespaces, the holders last: a process started there
+# in the background is a subshell's child, which killing the subshell would leave running.
 cleanup() {
-    for p in "${pids[@]}"; do kill -9 "$p" 2>/dev/null || true; done
+    local ns
+    for m in "${pids[@]}"; do
+        ns=$(readlink "/proc/$m/ns/net" 2>/dev/null) || continue
+        for p in /proc/[0-9]*; do
+            if [ "${p#/proc/}" != "$m" ] && [ "$(readlink "$p/ns/net" 2>/dev/null)" = "$ns" ]; then
+                kill -9 "${p#/proc/}" 2>/dev/null || true
+            fi
+        done
+        kill -9 "$m" 2>/dev/null || true
+    done
     wait 2>/dev/null || true
 }
 trap cleanup EXIT
@@ -40,13 +51,9 @@ nsenter -t "$b" -n sh -c "ip addr add 10.78.0.2/24 dev bvb$$ && ip link set bvb$
 on() { local m=$1; shift; nsenter -t "$m" -n -m -- "$@"; }
 
 on "$a" $bin/sim-server serve --instance bench --scenario paper-complete-exact --pace lockstep --target-control external >"$work/server.log" 2>&1 &
-pids+=($!)
 on "$a" $gw/sim-gateway --role server --instance bench --zenoh-config $PWD/gateway/zenoh-listen.json5 --listen tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwa.log" 2>&1 &
-pids+=($!)
 on "$b" $gw/sim-gateway --role client --instance bench --zenoh-config $PWD/gateway/zenoh-connect.json5 --connect tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwb.log" 2>&1 &
-pids+=($!)
 on "$a" $gw/examples/zenoh_ping pong --listen tcp/10.78.0.1:7450 >"$work/pong.log" 2>&1 &
-pids+=($!)
 sleep 2
 echo "gateways --wait $wait; load: $(cut -d' ' -f1-3 /proc/loadavg)"
 for r in $(seq "$rounds"); do
