@@ -10,6 +10,9 @@
 //! point `SPHERETRACK_BIN_DIR` at them. Every test has its own prefixes and port, and every
 //! child is killed and reaped (`ChildGuard`) on every path.
 
+mod common;
+
+use common::{logs, main_bin, read, shipped, step_of};
 use sim_protocol::{Instance, Side};
 use spheretrack_tests::{remove_prefix, run_with_watchdog, unique_prefix, ChildGuard, TestDir};
 use std::path::PathBuf;
@@ -19,29 +22,10 @@ use std::time::{Duration, Instant};
 /// The longest any wait of these tests lasts (a watchdog, not a timing assertion).
 const WATCHDOG: Duration = Duration::from_secs(60);
 
-/// A binary of the main workspace.
-fn main_bin(name: &str) -> PathBuf {
-    let dir = std::env::var_os("SPHERETRACK_BIN_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/debug"));
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run `cargo build --workspace --bins` at the repository root first (or set SPHERETRACK_BIN_DIR)",
-        path.display()
-    );
-    path
-}
-
 /// A free TCP port on 127.0.0.1 (the OS picks it; it stays free until the gateway binds it, as
 /// far as this machine's other tests go: each test picks its own).
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0").local_addr().expect("local address").port()
-}
-
-/// A Zenoh config shipped in `gateway/`.
-fn shipped(file: &str) -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(file).to_string_lossy().into_owned()
 }
 
 /// The two hosts of one test and every process on them.
@@ -138,20 +122,12 @@ impl Hosts {
     }
 
     fn read(&self, name: &str) -> String {
-        std::fs::read_to_string(self.dir.path(name)).unwrap_or_default()
+        read(&self.dir, name)
     }
 
     /// Every log of the test, for a failure message.
     fn logs(&self) -> String {
-        let mut out = String::new();
-        if let Ok(entries) = std::fs::read_dir(self.dir.path("")) {
-            let mut names: Vec<_> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
-            names.sort();
-            for n in names.iter().filter(|n| n.ends_with(".stderr") || n.ends_with(".stdout")) {
-                out += &format!("--- {n}\n{}\n", self.read(n));
-            }
-        }
-        out
+        logs(&self.dir)
     }
 }
 
@@ -162,16 +138,6 @@ impl Drop for Hosts {
         remove_prefix(&self.a);
         remove_prefix(&self.b);
     }
-}
-
-/// The step of a `sim-ctl status` answer.
-fn step_of(status: &str) -> u64 {
-    status
-        .split_whitespace()
-        .skip_while(|w| *w != "step")
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no step in {status}"))
 }
 
 /// A field `name N` of a `sim-ctl status` answer.

@@ -10,8 +10,11 @@
 //! without it the tests that need it say so and pass. The clients and the server are the main
 //! workspace's debug binaries, as for `tests/hosts.rs`.
 
+mod common;
+
+use common::{logs, main_bin, read, shipped, step_of};
 use spheretrack_tests::{run_with_watchdog, ChildGuard, TestDir};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
@@ -20,24 +23,6 @@ use std::time::{Duration, Instant};
 const WATCHDOG: Duration = Duration::from_secs(90);
 /// The Zenoh port of machine A's gateway (each test has namespaces of its own).
 const PORT: u16 = 7447;
-
-/// A binary of the main workspace (see `tests/hosts.rs`).
-fn main_bin(name: &str) -> PathBuf {
-    let dir = std::env::var_os("SPHERETRACK_BIN_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/debug"));
-    let path = dir.join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: run `cargo build --workspace --bins` at the repository root first",
-        path.display()
-    );
-    path
-}
-
-fn shipped(file: &str) -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(file).to_string_lossy().into_owned()
-}
 
 /// Why the machines cannot be made here, if they cannot.
 fn unavailable() -> Option<String> {
@@ -241,22 +226,22 @@ impl Lab {
     }
 
     fn read(&self, name: &str) -> String {
-        std::fs::read_to_string(self.dir.path(name)).unwrap_or_default()
+        read(&self.dir, name)
     }
 
     fn logs(&self) -> String {
-        let mut out = String::new();
-        if let Ok(entries) = std::fs::read_dir(self.dir.path("")) {
-            let mut names: Vec<_> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
-            names.sort();
-            for n in names.iter().filter(|n| n.ends_with(".stderr") || n.ends_with(".stdout")) {
-                let text = self.read(n);
-                // The last lines say what happened; a gateway's whole log can be long.
-                let tail: Vec<&str> = text.lines().rev().take(40).collect();
-                out += &format!("--- {n}\n{}\n", tail.into_iter().rev().collect::<Vec<_>>().join("\n"));
-            }
-        }
-        out
+        logs(&self.dir)
+    }
+
+    /// Shuts the server down from machine A and checks the run: nobody evicted, the journal
+    /// replaying `identical`.
+    fn shut_down_unevicted(&mut self, server: usize) {
+        let (ok, text) = self.ctl(0, &["shutdown"]);
+        assert!(ok, "{text}");
+        self.wait_ok(server);
+        let journal = self.read("server.journal");
+        assert!(!journal.contains("evicted"), "nobody was evicted:\n{journal}");
+        assert!(self.replay().starts_with("identical"), "{}", self.logs());
     }
 
     /// `sim-server replay --verify` of the server's journal: its first line.
@@ -282,16 +267,6 @@ impl Drop for Lab {
         // namespaces and veth pairs) when their holders go.
         self.children.clear();
     }
-}
-
-/// The step of a `sim-ctl status` answer.
-fn step_of(status: &str) -> u64 {
-    status
-        .split_whitespace()
-        .skip_while(|w| *w != "step")
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no step in {status}"))
 }
 
 #[test]
@@ -428,12 +403,7 @@ fn lockstep_survives_a_restart_of_the_client_machines_gateway() {
         paused + 1,
         if handed { "as a hand-over" } else { "as the service's history" }
     );
-    let (ok, text) = lab.ctl(0, &["shutdown"]);
-    assert!(ok, "{text}");
-    lab.wait_ok(server);
-    let journal = lab.read("server.journal");
-    assert!(!journal.contains("evicted"), "nobody was evicted:\n{journal}");
-    assert!(lab.replay().starts_with("identical"), "{}", lab.logs());
+    lab.shut_down_unevicted(server);
 }
 
 /// Finding 3 (and the loss row of the table): a link outage shorter than the deadlines,
@@ -492,12 +462,7 @@ fn lockstep_survives_an_outage_and_loss_on_the_link() {
     }
     lab.wait_ok(drive);
     assert!(lab.read("drive.stdout").contains("sent 300 inputs, 0 refused"), "{}", lab.logs());
-    let (ok, text) = lab.ctl(0, &["shutdown"]);
-    assert!(ok, "{text}");
-    lab.wait_ok(server);
-    let journal = lab.read("server.journal");
-    assert!(!journal.contains("evicted"), "nobody was evicted:\n{journal}");
-    assert!(lab.replay().starts_with("identical"), "{}", lab.logs());
+    lab.shut_down_unevicted(server);
 }
 
 /// Finding 2: at N = 10⁵ (4.8 MB snapshots) on the full stream, snapshots were dropped on the way
