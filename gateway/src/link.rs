@@ -45,7 +45,7 @@ pub(crate) fn open(instance: &Instance, zenoh: zenoh::Config, stream: Stream) ->
 }
 
 /// Whether a live node of this host other than the link's holds a port on every service of this
-/// name (`snapshot` is a publish-subscribe and an event service; `wake` an event; the others
+/// name (`snapshot` is a publish-subscribe and an event service; the others carried are
 /// publish-subscribe): the services are this host's own, to export. Both patterns of `snapshot`
 /// are asked for, because the filter sees names only and the link would otherwise mirror the
 /// one that is missing.
@@ -53,7 +53,6 @@ fn held_here(name: &ServiceName, config: &Config, link_node: &UniqueNodeId) -> b
     use iceoryx2::node::NodeView;
     let patterns: &[MessagingPattern] = match name.as_str().rsplit('/').next() {
         Some("snapshot") => &[MessagingPattern::PublishSubscribe, MessagingPattern::Event],
-        Some("wake") => &[MessagingPattern::Event],
         _ => &[MessagingPattern::PublishSubscribe],
     };
     patterns.iter().all(|&pattern| {
@@ -67,12 +66,17 @@ fn held_here(name: &ServiceName, config: &Config, link_node: &UniqueNodeId) -> b
 }
 
 /// Whether the link carries the service `name`: this instance's services but `control` (the
-/// relay carries it, the link cannot) and, on a light stream, the full `snapshot` (the filter
-/// sees names only, so its event goes too: the gateway wakes the readers itself).
+/// relay carries it, the link cannot), `wake` and, on a light stream, the full `snapshot` (the
+/// filter sees names only, so its event goes too: the gateway wakes the readers itself).
+///
+/// `wake` stays on its host: the gateway there sleeps on it and carries the commands across,
+/// and the gateway of the server's host wakes the server itself once they arrive (it must
+/// anyway: a relayed notification may come before the commands). Carried, it was one Zenoh
+/// message more per command, on two cores that every message's threads share.
 fn carried(prefix: &str, name: &ServiceName, stream: Stream) -> bool {
     let Some(leaf) = name.as_str().strip_prefix(prefix) else { return false };
     match leaf {
-        "control" => false,
+        "control" | "wake" => false,
         "snapshot" => stream == Stream::Full,
         _ => true,
     }
@@ -80,12 +84,11 @@ fn carried(prefix: &str, name: &ServiceName, stream: Stream) -> bool {
 
 /// The services that steer the run and tell liveness: small messages that must never wait
 /// behind snapshots (a 4.8 MB snapshot at N = 10⁵ is 74 Zenoh batches), with their pattern.
-const CONTROL_SERVICES: [(&str, MessagingPattern); 6] = [
+const CONTROL_SERVICES: [(&str, MessagingPattern); 5] = [
     ("control-relay/requests", MessagingPattern::PublishSubscribe),
     ("control-relay/responses", MessagingPattern::PublishSubscribe),
     ("commands", MessagingPattern::PublishSubscribe),
     ("acks", MessagingPattern::PublishSubscribe),
-    ("wake", MessagingPattern::Event),
     ("snapshot", MessagingPattern::Event),
 ];
 
@@ -182,6 +185,7 @@ mod tests {
         assert!(carried_leaf("spheretrack/a/snapshot", Stream::Full));
         assert!(carried_leaf("spheretrack/a/control-relay/requests", Stream::Full));
         assert!(!carried_leaf("spheretrack/a/control", Stream::Full));
+        assert!(!carried_leaf("spheretrack/a/wake", Stream::Full));
         assert!(!carried_leaf("spheretrack/ab/snapshot", Stream::Full));
         assert!(!carried_leaf("spheretrack/b/snapshot", Stream::Full));
         assert!(!carried_leaf("other/service", Stream::Full));

@@ -24,9 +24,8 @@ const MAX_IN_FLIGHT: usize = 4;
 /// The ports to the real server, while it lives.
 struct LocalServer {
     control: Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    /// Wakes a waiting server after a request, and after commands from the other host arrived.
-    /// A port of the link's node: the link relays no notification of its own node, so this one
-    /// never echoes to the other host (and back).
+    /// Wakes a waiting server after a request, and after commands from the other host arrived
+    /// (the link does not carry `wake`: this is the server's only wake-up for them).
     wake: Notifier<ipc::Service>,
     /// Sees the commands the link ingests (and local ones, which wake the server themselves).
     commands: Subscriber<ipc::Service, TargetCommand, ()>,

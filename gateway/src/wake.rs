@@ -1,95 +1,88 @@
-//! Wakes the gateway's loop when a local event fires, not only when the other host sends.
+//! What the gateway's loop sleeps on: the link's wake (what arrives from the other host) and the
+//! local event that comes with each publication of this host's processes (the server notifies
+//! `snapshot` after each snapshot, clients notify `wake` after each command and request), in one
+//! `select`, so that either wakes the loop itself.
 //!
-//! The link's wake fires on what arrives from the other host; what local processes publish it
-//! would see only at the next poll. A thread waits on the local event that comes with each such
-//! publication (the server notifies `snapshot` after each snapshot, clients notify `wake` after
-//! each command and request) and signals the link's wake service, so the loop carries the sample
-//! on at once. The wake service is the link's own (`link/wake/<node id>`, a process-local
-//! service of iceoryx2-link 0.10): if it cannot be opened, the loop still works, at its poll.
+//! A thread of its own waiting on the local event and signalling the link's wake would cost a
+//! hand-over between threads for every message, on a path whose cost is counted in them
+//! (BENCHMARKS.md, "Across hosts").
 
-use sim_protocol::iceoryx2::identifiers::UniqueNodeId;
+use anyhow::Result;
+use iceoryx2_bb_posix::file_descriptor_set::{FileDescriptorSet, FileDescriptorSetWaitError, FileEvent};
+use sim_protocol::iceoryx2::port::listener::Listener;
 use sim_protocol::iceoryx2::prelude::*;
 use sim_protocol::iceoryx2::service::local_threadsafe;
 use sim_protocol::{Instance, Side};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
-use tracing::{debug, warn};
+use std::time::{Duration, Instant};
+use tracing::debug;
 
-/// Stops and joins the forwarding thread on drop (its nodes are then removed cleanly).
-pub(crate) struct Forwarder {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+/// How often the local event's service is looked for while it does not exist yet.
+const LOOK_AGAIN: Duration = Duration::from_millis(100);
+
+/// What ended a wait.
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct Woken {
+    /// The link's wake: something arrived from the other host.
+    pub(crate) link: bool,
+    /// The local event: a process of this host published.
+    pub(crate) local: bool,
 }
 
-impl Drop for Forwarder {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+/// The two listeners the loop sleeps on.
+pub(crate) struct Waiter {
+    link: Listener<local_threadsafe::Service>,
+    /// The local event `leaf`, once its service exists: it appears with its creator (the
+    /// server, or the gateway of a clients' host once it knows the server's sizes).
+    local: Option<Listener<ipc::Service>>,
+    leaf: &'static str,
+    next_look: Instant,
+}
+
+impl Waiter {
+    /// Sleeps on `link` (the link's wake listener) and, once it exists, on the instance's event
+    /// service `leaf`.
+    pub(crate) fn new(link: Listener<local_threadsafe::Service>, leaf: &'static str) -> Self {
+        Waiter { link, local: None, leaf, next_look: Instant::now() }
     }
-}
 
-/// How long each wait of the thread lasts, so it sees the stop flag and retries opens.
-const TURN: Duration = Duration::from_millis(100);
-
-/// Forwards the notifications of the instance's event service `leaf` to the wake of the link
-/// whose node is `link_node`.
-pub(crate) fn forward(instance: &Instance, leaf: &'static str, link_node: &UniqueNodeId) -> Forwarder {
-    let stop = Arc::new(AtomicBool::new(false));
-    let wake_name = format!("link/wake/{link_node}");
-    let instance = instance.clone();
-    let flag = stop.clone();
-    let thread = std::thread::Builder::new()
-        .name("wake-forwarder".into())
-        .spawn(move || {
-            if let Err(e) = forward_loop(&instance, leaf, &wake_name, &flag) {
-                warn!("local events do not wake the gateway ({e}); it polls instead");
+    /// Opens the local event's listener on `node` once its service exists.
+    pub(crate) fn follow(&mut self, instance: &Instance, node: &Node<ipc::Service>, now: Instant) {
+        if self.local.is_some() || now < self.next_look {
+            return;
+        }
+        self.next_look = now + LOOK_AGAIN;
+        if let Ok(service) = sim_protocol::event_service(node, instance, self.leaf, Side::Client) {
+            match service.listener_builder().create() {
+                Ok(listener) => {
+                    debug!("local `{}` events wake the gateway", self.leaf);
+                    self.local = Some(listener);
+                }
+                Err(e) => debug!("no `{}` listener yet: {e:?}", self.leaf),
             }
-        })
-        .ok();
-    Forwarder { stop, thread }
-}
-
-fn forward_loop(instance: &Instance, leaf: &str, wake_name: &str, stop: &AtomicBool) -> Result<(), String> {
-    let local = NodeBuilder::new()
-        .config(&instance.config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<local_threadsafe::Service>()
-        .map_err(|e| format!("wake node: {e:?}"))?;
-    let wake_service = ServiceName::new(wake_name).map_err(|e| format!("wake service name {wake_name}: {e:?}"))?;
-    let wake = local
-        .service_builder(&wake_service)
-        .event()
-        .open()
-        .map_err(|e| format!("the link's wake service {wake_name}: {e:?}"))?
-        .notifier_builder()
-        .create()
-        .map_err(|e| format!("wake notifier: {e:?}"))?;
-    let node = instance.node(&format!("sim-gateway/{}/wake", instance.name)).map_err(|e| e.to_string())?;
-    // The local event service appears with its creator (the server, or this gateway once it
-    // knows the server's sizes): look for it until then.
-    let listener = loop {
-        if stop.load(Ordering::Relaxed) {
-            return Ok(());
-        }
-        match sim_protocol::event_service(&node, instance, leaf, Side::Client) {
-            Ok(service) => match service.listener_builder().create() {
-                Ok(l) => break l,
-                Err(e) => return Err(format!("{leaf} listener: {e:?}")),
-            },
-            Err(_) => std::thread::sleep(TURN),
-        }
-    };
-    debug!("local `{leaf}` events wake the gateway");
-    while !stop.load(Ordering::Relaxed) {
-        let mut fired = false;
-        // An interrupted wait is over; the loop looks at the stop flag and waits again.
-        let _ = listener.timed_wait(|_| fired = true, TURN);
-        if fired {
-            let _ = wake.notify();
         }
     }
-    Ok(())
+
+    /// Waits up to `timeout` (zero: only a look) for either listener and takes in their
+    /// notifications.
+    pub(crate) fn wait(&self, timeout: Duration) -> Result<Woken> {
+        let set = FileDescriptorSet::new();
+        let _link = set.add(&self.link).map_err(|e| anyhow::anyhow!("the link's wake: {e:?}"))?;
+        let _local = match &self.local {
+            Some(l) => Some(set.add(l).map_err(|e| anyhow::anyhow!("the `{}` listener: {e:?}", self.leaf))?),
+            None => None,
+        };
+        match set.timed_wait(timeout, FileEvent::Read, |_| {}) {
+            // A signal ended the wait: the loop looks for a termination request.
+            Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
+            Err(e) => anyhow::bail!("waiting on the link's wake and `{}`: {e:?}", self.leaf),
+        }
+        // Both are read whatever `select` said: a read that finds nothing costs a system call,
+        // and each listener's notifications are taken in one go.
+        let mut woken = Woken::default();
+        let _ = self.link.try_wait(|_| woken.link = true);
+        if let Some(l) = &self.local {
+            let _ = l.try_wait(|_| woken.local = true);
+        }
+        Ok(woken)
+    }
 }
