@@ -8,6 +8,8 @@
 # Release builds first:
 #   cargo build --release --workspace --bins && (cd gateway && cargo build --release --bins --examples)
 #   gateway/bench-veth.sh [STEPS] [ROUNDS] [GATEWAY_WAIT: block, spin or hybrid:US]
+# SIM_LATENCY=PATH runs another build of sim-latency (an A/B of the client); SIM_LATENCY_ARGS
+# adds to its flags (say `--wait spin`); SIM_GATEWAY=PATH runs another build of the gateways.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 steps=${1:-5000}
@@ -51,13 +53,13 @@ nsenter -t "$b" -n sh -c "ip addr add 10.78.0.2/24 dev bvb$$ && ip link set bvb$
 on() { local m=$1; shift; nsenter -t "$m" -n -m -- "$@"; }
 
 on "$a" $bin/sim-server serve --instance bench --scenario paper-complete-exact --pace lockstep --target-control external >"$work/server.log" 2>&1 &
-on "$a" $gw/sim-gateway --role server --instance bench --zenoh-config $PWD/gateway/zenoh-listen.json5 --listen tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwa.log" 2>&1 &
-on "$b" $gw/sim-gateway --role client --instance bench --zenoh-config $PWD/gateway/zenoh-connect.json5 --connect tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwb.log" 2>&1 &
+on "$a" "${SIM_GATEWAY:-$gw/sim-gateway}" --role server --instance bench --zenoh-config $PWD/gateway/zenoh-listen.json5 --listen tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwa.log" 2>&1 &
+on "$b" "${SIM_GATEWAY:-$gw/sim-gateway}" --role client --instance bench --zenoh-config $PWD/gateway/zenoh-connect.json5 --connect tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwb.log" 2>&1 &
 on "$a" $gw/examples/zenoh_ping pong --listen tcp/10.78.0.1:7450 >"$work/pong.log" 2>&1 &
 sleep 2
 echo "gateways --wait $wait; load: $(cut -d' ' -f1-3 /proc/loadavg)"
 for r in $(seq "$rounds"); do
-    on "$b" $bin/sim-latency --instance bench --steps "$steps" --connect-timeout 30 2>&1 | sed "s/^/round $r gateway: /"
+    on "$b" "${SIM_LATENCY:-$bin/sim-latency}" --instance bench --steps "$steps" --connect-timeout 30 ${SIM_LATENCY_ARGS:-} 2>&1 | sed "s/^/round $r gateway: /"
     on "$b" $gw/examples/zenoh_ping ping --connect tcp/10.78.0.1:7450 --count "$steps" --size 600 | sed "s/^/round $r /"
 done
 echo "load: $(cut -d' ' -f1-3 /proc/loadavg)"

@@ -1302,9 +1302,12 @@ impl Connection {
         }
     }
 
-    /// Waits for the ack of `seq`, keeping the others that arrive meanwhile in `seen`.
+    /// Waits for the ack of `seq`, keeping the others that arrive meanwhile in `seen`, the way
+    /// [`Connection::set_wait`] says: spinning while the strategy spins; else, a lockstep
+    /// participant sleeps on the `snapshot` event (the server publishes the acks of step k just
+    /// before the snapshot of k + 1, PROTOCOL.md §7) and any other client polls every 50 µs.
     pub fn wait_ack(&mut self, seq: u64, timeout: Duration, seen: &mut Vec<Ack>) -> Result<Ack, ClientError> {
-        let start = Instant::now();
+        let (start, mut turns) = (Instant::now(), 0u32);
         loop {
             let fresh = self.acks()?;
             seen.extend(fresh);
@@ -1313,11 +1316,18 @@ impl Connection {
                 let covers_more = seen[i].status == AckStatus::Lost && seq < seen[i].apply_at_step;
                 return Ok(if covers_more { seen[i] } else { seen.remove(i) });
             }
-            if start.elapsed() > timeout {
+            let Some(left) = timeout.checked_sub(start.elapsed()) else {
                 return Err(self.timed_out("command ack", timeout));
-            }
+            };
             terminated()?;
-            std::thread::sleep(Duration::from_micros(50));
+            if self.wait.spins_after(start.elapsed()) {
+                sim_protocol::wait::spin_turn(&mut turns);
+            } else if self.lockstep.is_some() {
+                // A refusal comes with no snapshot after it: look again within a millisecond.
+                let _ = self.snap()?.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(1)));
+            } else {
+                std::thread::sleep(Duration::from_micros(50));
+            }
         }
     }
 }

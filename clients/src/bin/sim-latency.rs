@@ -97,17 +97,9 @@ fn run() -> Result<ExitCode> {
         } else {
             conn.send_done(h.step)?
         };
-        // Spin for the ack: its latency is the point of the measurement.
-        let start = Instant::now();
-        let got = loop {
-            if let Some(k) = seen.iter().position(|x: &sim_client::Ack| x.answers(seq)) {
-                break seen.swap_remove(k);
-            }
-            seen.extend(conn.acks()?);
-            if start.elapsed() > timeout {
-                bail!("no ack for step {} within {timeout:?}", h.step);
-            }
-        };
+        // As `--wait` says: spinning, as a controller on a core of its own would; blocking, as
+        // the default controller of a shared machine does (it was always spinning here).
+        let got = conn.wait_ack(seq, timeout, &mut seen).with_context(|| format!("the ack of step {}", h.step))?;
         if i >= warmup {
             ack.saturating_record(monotonic_ns().saturating_sub(got.send_ns).max(1));
         }
