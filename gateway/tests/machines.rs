@@ -172,6 +172,11 @@ impl Lab {
     /// The gateway of machine `on`: A's listens on its address on every wire, Bk's connects to
     /// A's address on its own.
     fn gateway(&mut self, on: usize, name: &str, extra: &[&str]) -> usize {
+        self.gateway_to(on, name, &format!("tcp/10.77.{on}.1:{PORT}"), extra)
+    }
+
+    /// As [`Lab::gateway`], a clients' machine's connecting to `endpoint` instead.
+    fn gateway_to(&mut self, on: usize, name: &str, endpoint: &str, extra: &[&str]) -> usize {
         let instance = self.instance.clone();
         let mut args: Vec<String> = vec!["--instance".into(), instance];
         if on == 0 {
@@ -183,7 +188,7 @@ impl Lab {
         } else {
             args.extend(["--role", "client", "--zenoh-config"].map(String::from));
             args.push(shipped("zenoh-connect.json5"));
-            args.extend(["--connect".to_string(), format!("tcp/10.77.{on}.1:{PORT}")]);
+            args.extend(["--connect".to_string(), endpoint.to_string()]);
         }
         args.extend(extra.iter().map(|s| s.to_string()));
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -499,4 +504,44 @@ fn large_snapshots_in_lockstep_all_reach_the_other_machine() {
     lab.wait_ok(server);
     let handovers = lab.read("gateway-a.stderr").matches("handed step").count();
     eprintln!("large snapshots: {handovers} hand-overs; B1's log:\n{b1}");
+}
+
+/// A long link: B1's gateway reaches A's through a relay on B1 that holds every byte 150 ms
+/// each way (`examples/delay_relay.rs`; this kernel has no netem). With every default, the
+/// server stays alive on B1, `sim-ctl` works from there, and a lockstep drive finishes
+/// unevicted and replays identically; each of its steps takes at least the round trip, which
+/// shows that the relay was in the path.
+#[test]
+fn lockstep_rides_a_long_link_with_the_defaults() {
+    if let Some(why) = unavailable() {
+        return skip("machines: long link", &why);
+    }
+    let delay = Duration::from_millis(150);
+    // Examples are built by `cargo test`, beside the test binaries' `deps/`.
+    let relay = std::env::current_exe()
+        .ok()
+        .and_then(|e| Some(e.parent()?.parent()?.join("examples").join("delay_relay")))
+        .filter(|p| p.is_file())
+        .expect("the delay_relay example, built by cargo test");
+    let mut lab = Lab::new("long", 1);
+    let server =
+        lab.server(&["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"]);
+    lab.gateway(0, "gateway-a", &[]);
+    let to = format!("10.77.1.1:{PORT}");
+    let ms = delay.as_millis().to_string();
+    lab.spawn(1, "relay", &relay, &["--listen", "127.0.0.1:7448", "--to", &to, "--delay-ms", &ms]);
+    lab.gateway_to(1, "gateway-b1", "tcp/127.0.0.1:7448", &[]);
+    let info = lab.wait_status(1, "the server's status from B1", |s| s.contains("pace"));
+    assert!(info.contains("lockstep"), "{info}");
+    let steps = 20;
+    let start = Instant::now();
+    let drive = lab.client(1, "drive", "sim-drive", &["--lockstep", "--until", &format!("{}", steps as f64 * 0.01)]);
+    lab.wait_ok(drive);
+    let took = start.elapsed();
+    assert!(lab.read("drive.stdout").contains(&format!("sent {steps} inputs, 0 refused")), "{}", lab.logs());
+    assert!(took >= 2 * delay * steps, "{steps} lockstep steps in {took:?}: the relay was not in the path");
+    let b1 = lab.read("gateway-b1.stderr");
+    assert!(!b1.contains("gone"), "the server's liveness lapsed on B1:\n{}", lab.logs());
+    eprintln!("long link: {steps} lockstep steps in {took:?} through {delay:?} each way");
+    lab.shut_down_unevicted(server);
 }
