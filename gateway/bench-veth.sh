@@ -4,7 +4,8 @@
 # tests/machines.rs (network and mount namespaces, private tmpfs on /dev/shm and /tmp/iceoryx2,
 # a veth pair 10.78.0.1 <-> 10.78.0.2), then ROUNDS times, in turn:
 #   - `sim-latency` on machine B against a lockstep `sim-server` on A through the two gateways;
-#   - `zenoh_ping` (gateway/examples) between the same two machines, raw Zenoh pub/sub.
+#   - `zenoh_ping` (gateway/examples) between the same two machines, raw Zenoh pub/sub;
+#   - `sim-latency` on machine A, against the same server without gateways.
 # Release builds first:
 #   cargo build --release --workspace --bins && (cd gateway && cargo build --release --bins --examples)
 #   gateway/bench-veth.sh [STEPS] [ROUNDS] [GATEWAY_WAIT: block, spin or hybrid:US]
@@ -61,5 +62,7 @@ echo "gateways --wait $wait; load: $(cut -d' ' -f1-3 /proc/loadavg)"
 for r in $(seq "$rounds"); do
     on "$b" "${SIM_LATENCY:-$bin/sim-latency}" --instance bench --steps "$steps" --connect-timeout 30 ${SIM_LATENCY_ARGS:-} 2>&1 | sed "s/^/round $r gateway: /"
     on "$b" $gw/examples/zenoh_ping ping --connect tcp/10.78.0.1:7450 --count "$steps" --size 600 | sed "s/^/round $r /"
+    # The same server from its own machine: what two iceoryx2 hand-overs and a step cost here.
+    on "$a" "${SIM_LATENCY:-$bin/sim-latency}" --instance bench --steps "$steps" --connect-timeout 30 ${SIM_LATENCY_ARGS:-} 2>&1 | sed "s/^/round $r local: /"
 done
 echo "load: $(cut -d' ' -f1-3 /proc/loadavg)"
