@@ -101,7 +101,7 @@ pub(crate) fn run(
             errors.wait(&e);
             Woken::default()
         });
-        if woken.link || woken.local || busy.sent {
+        if woken.any() || busy.sent {
             last_activity = Instant::now();
         }
     }

@@ -28,6 +28,13 @@ pub(crate) struct Woken {
     pub(crate) local: bool,
 }
 
+impl Woken {
+    /// Whether either fired.
+    pub(crate) fn any(self) -> bool {
+        self.link || self.local
+    }
+}
+
 /// The two listeners the loop sleeps on.
 pub(crate) struct Waiter {
     link: Listener<local_threadsafe::Service>,
@@ -64,7 +71,18 @@ impl Waiter {
 
     /// Waits up to `timeout` (zero: only a look) for either listener and takes in their
     /// notifications.
+    ///
+    /// What is pending already is taken first, and the wait begins only once a look found
+    /// nothing: an iceoryx2 listener's socket is written only by the first notification after
+    /// it was emptied, so one that comes while it is being emptied can leave it marked notified
+    /// with nothing to read, and `select` would sleep through every later notification until
+    /// its timeout (with `--poll-ms 200`, 3 000 lockstep steps had stalls of 205 ms). A look
+    /// that takes nothing clears that mark: the notifier's flag is set before its socket write.
     pub(crate) fn wait(&self, timeout: Duration) -> Result<Woken> {
+        let pending = self.take();
+        if pending.any() || timeout.is_zero() {
+            return Ok(pending);
+        }
         let set = FileDescriptorSet::new();
         let _link = set.add(&self.link).map_err(|e| anyhow::anyhow!("the link's wake: {e:?}"))?;
         let _local = match &self.local {
@@ -76,13 +94,16 @@ impl Waiter {
             Ok(_) | Err(FileDescriptorSetWaitError::Interrupt) => {}
             Err(e) => anyhow::bail!("waiting on the link's wake and `{}`: {e:?}", self.leaf),
         }
-        // Both are read whatever `select` said: a read that finds nothing costs a system call,
-        // and each listener's notifications are taken in one go.
+        Ok(self.take())
+    }
+
+    /// Takes in both listeners' notifications, without waiting.
+    fn take(&self) -> Woken {
         let mut woken = Woken::default();
         let _ = self.link.try_wait(|_| woken.link = true);
         if let Some(l) = &self.local {
             let _ = l.try_wait(|_| woken.local = true);
         }
-        Ok(woken)
+        woken
     }
 }
