@@ -340,6 +340,14 @@ impl Io<'_> {
         self.ports.snapshots.update_connections().ok();
         self.flush_journal(m);
         let timeout = if m.pace_is_lockstep() { timeout } else { timeout - PRECISE_SLEEP / 2 };
+        // What is pending already first, and the wait only once a look took nothing: a listener's
+        // socket is written by the first notification after it was emptied only, so one that
+        // came while it was being emptied can leave it marked notified with nothing to read,
+        // and the wait set would sleep through every later one until its timeout. A look that
+        // takes nothing clears that mark (the notifier sets its flag before it writes).
+        if self.ports.wake.try_wait(|_| {}).is_ok_and(|n| n > 0) {
+            return;
+        }
         let result = waitset.wait_and_process_once_with_timeout(
             |_| {
                 // Consume the notifications, or the wait set fires again at once.
