@@ -10,7 +10,8 @@
 #   cargo build --release --workspace --bins && (cd gateway && cargo build --release --bins --examples)
 #   gateway/bench-veth.sh [STEPS] [ROUNDS] [GATEWAY_WAIT: block, spin or hybrid:US]
 # SIM_LATENCY=PATH runs another build of sim-latency (an A/B of the client); SIM_LATENCY_ARGS
-# adds to its flags (say `--wait spin`); SIM_GATEWAY=PATH runs another build of the gateways.
+# adds to its flags (say `--wait spin`); SIM_GATEWAY=PATH runs another build of the gateways;
+# BENCH_KEEP=1 keeps the processes' logs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 steps=${1:-5000}
@@ -34,6 +35,8 @@ cleanup() {
         kill -9 "$m" 2>/dev/null || true
     done
     wait 2>/dev/null || true
+    # The processes' logs, kept with BENCH_KEEP=1.
+    if [ "${BENCH_KEEP:-0}" = 1 ]; then echo "logs in $work"; else rm -rf "$work"; fi
 }
 trap cleanup EXIT
 
