@@ -181,7 +181,9 @@ fn a_monitor_across_the_link_records_the_headless_runs_states_bit_for_bit() {
 #[test]
 fn sim_ctl_status_pause_and_step_work_across_the_link() {
     let mut h = Hosts::new("ctl");
-    h.server("server", &["--scenario", "paper-practical", "--paused"]);
+    // A run far longer than its own 20 000 steps: at pace fast they took less than the two
+    // `sim-ctl` round trips from `resume` to `pause` (the pause then found the run finished).
+    h.server("server", &["--scenario", "paper-practical", "--paused", "--until", "100000"]);
     h.gateway("server");
     h.gateway("client");
     let status = h.wait_status(true, "the server answers across the link", |s| s.contains("paused"));
