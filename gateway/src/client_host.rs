@@ -50,8 +50,9 @@ struct Served {
     since: Instant,
     /// `control` for this host's clients.
     control: Server<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    /// Wakes this host's readers after a snapshot from the other host was ingested. A port of
-    /// the link's node, whose notifications the link does not relay: no echo to the other host.
+    /// Wakes this host's readers after a snapshot from the other host was ingested, through
+    /// [`wake_readers`]. A port of the link's node, so that it can pass the link's own listener
+    /// by.
     snapshot_event: Notifier<ipc::Service>,
     /// The newest snapshot for subscribers that connect while none comes.
     history: History,
@@ -199,7 +200,7 @@ impl ClientHost {
         }
         if let (Some(sample), Some(served)) = (newest, &mut self.served) {
             if served.history.take_handover(&sample, instance, link_node) {
-                let _ = served.snapshot_event.notify();
+                wake_readers(&served.snapshot_event);
                 info!("published step {} handed over by the server's host", sample.user_header().step);
             }
         }
@@ -227,7 +228,7 @@ impl ClientHost {
     /// relayed `snapshot` notification may have come before the snapshot.
     pub(crate) fn after_ingest(&self) {
         if let Some(s) = &self.served {
-            let _ = s.snapshot_event.notify();
+            wake_readers(&s.snapshot_event);
         }
     }
 
@@ -467,4 +468,12 @@ fn serve(
         .map_err(|e| anyhow::anyhow!("snapshot notifier: {e:?}"))?;
     let history = History::new(&services.snapshot)?;
     Ok(Served { limits, since: Instant::now(), control, snapshot_event, history, services })
+}
+
+/// Notifies this host's `snapshot` listeners but the link's own: a plain `notify` reaches that
+/// one too (iceoryx2 skips a node's own listeners only when asked, as the link asks for what it
+/// relays), and the link carried each such wake-up back to the server's host, one Zenoh message
+/// and one wake-up there for every arrival here.
+fn wake_readers(notifier: &Notifier<ipc::Service>) {
+    let _ = notifier.__internal_notify(EventId::new(0), true);
 }
