@@ -80,12 +80,30 @@ impl ConnectArgs {
         Duration::from_secs_f64(seconds.clamp(0.001, 86_400.0))
     }
 
-    /// Connects as `client_id`.
+    /// Connects as `client_id`, with the program's log on stderr ([`log_to_stderr`]).
     pub fn connect(&self, client_id: u64) -> Result<Connection, ClientError> {
+        log_to_stderr();
         let patience = Duration::from_secs_f64(self.connect_timeout.clamp(0.001, 86_400.0));
         let mut conn = Connection::connect(&self.instance, self.prefix.as_deref(), client_id, patience)?;
         conn.set_wait(self.wait);
         Ok(conn)
+    }
+}
+
+/// Installs the programs' log on stderr (the first call; later ones do nothing): `RUST_LOG`
+/// filters it, and without it only the client library's notes at info and above show (a
+/// lockstep readiness command sent again, say), none of iceoryx2's, whose log goes through
+/// `tracing` too and is cut at warn before that, as the server cuts it.
+pub fn log_to_stderr() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("sim_client=info"));
+    let installed = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+    if installed.is_ok() {
+        sim_protocol::iceoryx2::prelude::set_log_level_from_env_or(sim_protocol::iceoryx2::prelude::LogLevel::Warn);
     }
 }
 

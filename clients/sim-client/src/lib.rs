@@ -1232,6 +1232,7 @@ impl Connection {
         };
         self.ports.commands.send_copy(cmd).map_err(ipc("send command"))?;
         let _ = self.ports.wake.notify();
+        tracing::debug!(client = self.client_id, seq = self.seq, kind, apply_at_step, "command sent");
         Ok(self.seq)
     }
 
