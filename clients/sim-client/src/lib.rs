@@ -52,6 +52,9 @@ use std::marker::PhantomData;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 
+mod readiness;
+
+pub use readiness::{resend_interval, RESEND_FLOOR};
 pub use sim_protocol;
 pub use sim_protocol::TimeoutPolicy;
 
@@ -581,6 +584,9 @@ pub struct Connection {
     via_gateway: bool,
     /// The `snapshot-thin` reader, opened by [`Connection::open_thin`].
     thin: Option<ThinReader>,
+    /// The last lockstep readiness command, sent again while its step does not come, and the
+    /// answers of those sent again ([`readiness`]).
+    readiness: readiness::Readiness,
 }
 
 impl Connection {
@@ -658,6 +664,7 @@ impl Connection {
             last_summary: None,
             observed: None,
             thin: None,
+            readiness: readiness::Readiness::default(),
         };
         let left = timeout.saturating_sub(start.elapsed()).max(Duration::from_secs(1));
         let info = c.request(ControlRequest::new(ControlKind::Info), left)?;
@@ -706,6 +713,7 @@ impl Connection {
         let resp = self.control_ok(req, "register")?;
         self.client_id = if resp.client_id != 0 { resp.client_id } else { client_id };
         self.seq = 0;
+        self.readiness.clear();
         Ok(self.client_id)
     }
 
@@ -842,6 +850,7 @@ impl Connection {
         if self.client_id == 0 {
             self.client_id = resp.client_id;
             self.seq = 0;
+            self.readiness.clear();
         }
         self.lockstep = Some(Duration::from_millis(deadline_ms));
         self.evicted_at = None;
@@ -997,6 +1006,7 @@ impl Connection {
             }
             self.watch_progress()?;
             self.check_evicted()?;
+            self.resend_readiness(self.last_of(stream))?;
             if looked.elapsed() >= GONE_CHECK {
                 looked = Instant::now();
                 self.check_finished(stream)?;
@@ -1187,6 +1197,7 @@ impl Connection {
                 return Ok(*sample.payload());
             }
             self.check_evicted()?;
+            self.resend_readiness(self.last_summary)?;
             // `--exit-at-until` after the summary of the until step was read: the end of the run.
             if looked.elapsed() >= GONE_CHECK {
                 looked = Instant::now();
@@ -1219,7 +1230,24 @@ impl Connection {
     }
 
     /// Sends a raw command (any kind value, for tests of the server's validation).
+    ///
+    /// While joined, an input or done is this participant's readiness: a snapshot wait that sees
+    /// neither its step come nor any answer of it for [`resend_interval`] sends it again, with
+    /// the next seq, until the deadline (PROTOCOL.md §9, "A readiness command lost on the way";
+    /// logged at warn). The answers of all its sendings reach [`Connection::acks`] as one, under
+    /// the seq returned here.
     pub fn send(&mut self, kind: u32, apply_at_step: u64, u: [f64; 3]) -> Result<u64, ClientError> {
+        let seq = self.transmit(kind, apply_at_step, u)?;
+        let readiness = [CommandKind::Input as u32, CommandKind::Done as u32].contains(&kind);
+        if self.lockstep.is_some() && readiness {
+            let epoch = self.last.or(self.thin.as_ref().and_then(|t| t.last)).or(self.last_summary).map(|(e, _)| e);
+            self.readiness.sent(kind, apply_at_step, u, seq, epoch, Instant::now());
+        }
+        Ok(seq)
+    }
+
+    /// Sends a command with the next seq and wakes the server.
+    fn transmit(&mut self, kind: u32, apply_at_step: u64, u: [f64; 3]) -> Result<u64, ClientError> {
         self.seq += 1;
         let cmd = TargetCommand {
             client_id: self.client_id,
@@ -1234,6 +1262,28 @@ impl Connection {
         let _ = self.ports.wake.notify();
         tracing::debug!(client = self.client_id, seq = self.seq, kind, apply_at_step, "command sent");
         Ok(self.seq)
+    }
+
+    /// Sends the last readiness command again when it is due ([`readiness::Readiness::due`]):
+    /// `last` is the newest snapshot (or summary) of the stream waited on.
+    fn resend_readiness(&mut self, last: Option<(u64, u64)>) -> Result<(), ClientError> {
+        let Some(deadline) = self.lockstep else { return Ok(()) };
+        let now = Instant::now();
+        let Some(due) = self.readiness.due(now, deadline, self.seq, last) else { return Ok(()) };
+        let seq = self.transmit(due.kind, due.apply_at_step, due.u)?;
+        self.readiness.resent(seq, now);
+        let kind = if due.kind == CommandKind::Input as u32 { "input" } else { "done" };
+        tracing::warn!(
+            client = self.client_id,
+            step = due.apply_at_step,
+            seq = due.first,
+            resent_as = seq,
+            "lockstep: no step after {kind} for step {} (seq {}) within {:?}, and no answer: sent it again as seq {seq}",
+            due.apply_at_step,
+            due.first,
+            due.interval,
+        );
+        Ok(())
     }
 
     /// Acknowledgements of this client's commands that have arrived (an eviction notice is kept
@@ -1284,7 +1334,7 @@ impl Connection {
             if ack.status == AckStatus::Evicted {
                 self.evicted_at = Some(ack.step);
             } else {
-                self.acks.push(ack);
+                self.readiness.answer(ack, &mut self.acks);
             }
         }
         Ok(())

@@ -602,6 +602,90 @@ fn a_gap_in_a_clients_seqs_is_reported_as_lost() {
     assert!(s.send(5, 1, 10, CommandKind::Done, U).is_empty(), "a new registration starts a new sequence");
 }
 
+/// A participant's readiness for step 1 (seq 2) lost on the way and sent again as seq 3
+/// (PROTOCOL.md §9, "A readiness command lost on the way"): the gap is told `lost`, the copy is
+/// accepted, and the step is taken with its input.
+#[test]
+fn a_readiness_lost_on_the_way_and_sent_again_with_the_next_seq_is_accepted() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 1000, TimeoutPolicy::Evict);
+    assert!(s.send(5, 1, 0, CommandKind::Done, U).is_empty());
+    s.step(0);
+    assert!(matches!(s.tick(250), Ticked::Wait(_)), "seq 2 never came: the server waits");
+    let acks = s.send(5, 3, 1, CommandKind::Input, U);
+    assert_eq!(acks.len(), 1, "only the notice: the copy waits for its step");
+    assert_eq!((status(&acks[0]), acks[0].seq, acks[0].apply_at_step, acks[0].step), (AckStatus::Lost, 2, 2, 1));
+    let acks = s.step(260);
+    assert_eq!(acks.len(), 1);
+    assert_eq!((status(&acks[0]), acks[0].seq, acks[0].step), (AckStatus::Applied, 3, 1));
+    assert_eq!(s.m.world().held_input().z, 0.5, "its input drove the step");
+    assert!(s.effects.contains(&Effect::Journal(Entry::Input { step: 1, client: 5, seq: 3, u: U })));
+    let st = s.ok(ControlRequest::new(ControlKind::Status)).status;
+    assert_eq!((st.step, st.lost, st.participants), (2, 1, 1), "nobody evicted");
+}
+
+/// The original arrived after all, and the step waits for another participant: the copy queues
+/// beside it. Both are acked (a done `applied` twice; an input superseded by its own copy, which
+/// wins with the same u), and the state bits are those of the run without copies; the journal
+/// differs only in the winner's seq, which replay does not use.
+#[test]
+fn a_readiness_sent_again_while_its_step_waits_for_another_changes_no_bits() {
+    let run = |copies: bool| {
+        let mut s = sut(true, Pace::Lockstep, 100);
+        s.join(5, 10_000, TimeoutPolicy::Evict);
+        s.join(6, 10_000, TimeoutPolicy::Evict);
+        let mut seq = 0;
+        let mut acks = Vec::new();
+        let mut inputs = Vec::new();
+        for k in 0..4 {
+            let (kind, u) =
+                if k % 2 == 0 { (CommandKind::Input, [0.1 * k as f64, 0.0, 0.5]) } else { (CommandKind::Done, U) };
+            for _ in 0..if copies { 3 } else { 1 } {
+                seq += 1;
+                assert!(s.send(5, seq, k, kind, u).is_empty(), "queued");
+            }
+            assert!(matches!(s.tick(0), Ticked::Wait(_)), "participant 6 is not ready");
+            assert!(s.send(6, k + 1, k, CommandKind::Done, U).is_empty());
+            acks.extend(s.step(0).into_iter().filter(|a| a.client_id == 5).map(|a| (status(&a), a.seq)));
+        }
+        for e in &s.effects {
+            if let Effect::Journal(Entry::Input { step, u, .. }) = e {
+                inputs.push((*step, *u));
+            }
+        }
+        let st = s.ok(ControlRequest::new(ControlKind::Status)).status;
+        assert_eq!((st.lost, st.participants), (0, 2));
+        (s.m.world().state_hash(), s.m.world().held_input(), inputs, acks)
+    };
+    let (hash, held, inputs, _) = run(false);
+    let (hash_copies, held_copies, inputs_copies, acks) = run(true);
+    assert_eq!((hash, held, inputs), (hash_copies, held_copies, inputs_copies), "the same bits and inputs");
+    use AckStatus::{Applied, Superseded};
+    let input = [(Superseded, 1), (Superseded, 2), (Applied, 3)];
+    assert_eq!(acks[..3], input, "the newest copy wins its step");
+    assert_eq!(acks[3..6], [(Applied, 4), (Applied, 5), (Applied, 6)], "every done applied");
+}
+
+/// Only the snapshot (or the ack) of step 0 was lost: the copy of the readiness is refused
+/// `late`, no gap is told, and nothing changes.
+#[test]
+fn a_readiness_sent_again_after_its_step_was_taken_is_late() {
+    let mut s = sut(true, Pace::Lockstep, 100);
+    s.join(5, 1000, TimeoutPolicy::Evict);
+    assert!(s.send(5, 1, 0, CommandKind::Input, U).is_empty());
+    s.step(0);
+    let hash = s.m.world().state_hash();
+    let acks = s.send(5, 2, 0, CommandKind::Input, U);
+    assert_eq!(acks.len(), 1, "no notice: seq 2 is the next one");
+    assert_eq!((status(&acks[0]), acks[0].seq, acks[0].step), (AckStatus::Late, 2, 1));
+    assert!(matches!(s.tick(300), Ticked::Wait(_)), "no readiness for step 1 came of it");
+    assert_eq!(s.m.world().state_hash(), hash);
+    let st = s.ok(ControlRequest::new(ControlKind::Status)).status;
+    assert_eq!((st.step, st.lost, st.participants), (1, 0, 1));
+    assert!(s.send(5, 3, 1, CommandKind::Done, U).is_empty(), "a refused seq uses up none: the next is accepted");
+    s.step(310);
+}
+
 #[test]
 fn a_client_without_an_id_gets_a_new_one() {
     let mut s = sut(true, Pace::Lockstep, 100);
