@@ -406,6 +406,76 @@ fn lockstep_survives_a_restart_of_the_client_machines_gateway() {
     lab.shut_down_unevicted(server);
 }
 
+/// A readiness command that dies with the clients' machine's gateway: the drive's input for the
+/// step the server waits for sits in the queue of B1's gateway, stopped, and is killed with it.
+/// The drive sends it again with the next seq (sim_client, PROTOCOL.md §9, "A readiness command
+/// lost on the way") once the restarted gateway carries it: the server tells the first one lost,
+/// takes the copy, and the run goes on, nobody evicted, replaying bit for bit. Without the resend
+/// the drive waits for a snapshot that never comes until its deadline evicts it.
+#[test]
+fn lockstep_survives_a_readiness_command_lost_with_the_client_machines_gateway() {
+    if let Some(why) = unavailable() {
+        return skip("machines: readiness lost with the gateway", &why);
+    }
+    let mut lab = Lab::new("resend", 1);
+    let server =
+        lab.server(&["--scenario", "paper-complete-exact", "--pace", "lockstep", "--target-control", "external"]);
+    lab.gateway(0, "gateway-a", &[]);
+    let gateway_b = lab.gateway(1, "gateway-b1", &[]);
+    // A deadline that covers the restart and a few resends (a quarter of it apart); the drive
+    // logs every command it sends (sim_client at debug), which says when its answer is queued.
+    let mut drive_args = vec!["RUST_LOG=sim_client=debug".to_string(), main_bin("sim-drive").display().to_string()];
+    drive_args.extend(["--instance".to_string(), lab.instance.clone()]);
+    drive_args.extend(["--lockstep", "--deadline-ms", "20000", "--timeout", "40", "--until", "3"].map(String::from));
+    let drive_args: Vec<&str> = drive_args.iter().map(String::as_str).collect();
+    let drive = lab.spawn(1, "drive", Path::new("env"), &drive_args);
+    lab.wait_status(0, "driven steps", |s| step_of(s) > 50);
+    // The drive stopped: the server comes to rest at a step whose answer has not been sent, and
+    // that step's snapshot reaches machine B1 (its gateway runs; the server sends it again
+    // every 250 ms while it waits).
+    const SIGSTOP: i32 = 19;
+    const SIGCONT: i32 = 18;
+    lab.children[drive].signal(SIGSTOP);
+    let waiting = loop {
+        let before = step_of(&lab.wait_status(0, "the server waits for the drive", |_| true));
+        std::thread::sleep(Duration::from_millis(500));
+        if step_of(&lab.wait_status(0, "the server waits for the drive", |_| true)) == before {
+            break before;
+        }
+    };
+    // B1's gateway stopped, the drive goes on: it reads that snapshot and answers into the
+    // gateway's queue, where the answer stays.
+    lab.children[gateway_b].signal(SIGSTOP);
+    lab.children[drive].signal(SIGCONT);
+    let answered = format!(" apply_at_step={waiting}");
+    let start = Instant::now();
+    while !lab.read("drive.stderr").lines().any(|l| l.contains("command sent") && l.ends_with(&answered)) {
+        assert!(start.elapsed() < WATCHDOG, "watchdog: the drive's answer for step {waiting}\n{}", lab.logs());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    lab.children[gateway_b].signal(9);
+    lab.children[gateway_b].wait(WATCHDOG);
+    let status = lab.wait_status(0, "still waiting", |_| true);
+    assert!(step_of(&status) == waiting && status.contains("lost commands 0"), "the answer died unseen: {status}");
+    lab.gateway(1, "gateway-b1-again", &[]);
+    lab.wait_ok(drive);
+    let said = lab.read("drive.stderr");
+    let resent: Vec<&str> = said.lines().filter(|l| l.contains("sent it again as seq")).collect();
+    assert!(!resent.is_empty() && resent[0].contains(&format!("for step {waiting} (seq ")), "{said}");
+    eprintln!("the drive: {}", resent.join("\n"));
+    assert!(lab.read("drive.stdout").contains("sent 300 inputs, 0 refused"), "{}", lab.logs());
+    let status = lab.wait_status(0, "the run at its end", |s| step_of(s) >= 300);
+    let lost: u64 = status
+        .split("lost commands ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no lost count in {status}"));
+    // The first sending, and any copy sent while the restarted gateway was not up yet.
+    assert!(lost >= 1, "the first sending told lost: {status}");
+    lab.shut_down_unevicted(server);
+}
+
 /// Finding 3 (and the loss row of the issue's table): a link outage shorter than the deadlines,
 /// with 1 % of the packets lost each way all along. Nothing is lost, nobody is evicted, and the
 /// run replays bit for bit.
