@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import logging
 import math
 import os
 import time
@@ -33,6 +34,7 @@ import iceoryx2 as iox2  # type: ignore[import-untyped]
 import numpy as np
 
 from . import _wire as w
+from ._readiness import Readiness
 from .errors import (
     ClosedError,
     Evicted,
@@ -74,6 +76,9 @@ def server_node_names(instance: str) -> tuple[str, ...]:
 
 # How often a long wait checks whether the server's process is still alive, in seconds.
 _LIVENESS_PERIOD = 0.5
+# The longest a lockstep participant's wait sleeps between two looks at its readiness (s).
+_RESEND_LOOK = 0.1
+_log = logging.getLogger("spheretrack")
 _T = TypeVar("_T")
 # Summaries queued per subscriber (`sim_protocol::COMMAND_QUEUE`, the service's maximum).
 _SUMMARY_QUEUE = 256
@@ -680,6 +685,9 @@ class Client:
         self._asking_gateway = False
         self._info: RunInfo | None = None
         self._recording = False
+        # The last lockstep readiness command, sent again while its step does not come, and the
+        # answers of those sent again (PROTOCOL.md section 9).
+        self._readiness = Readiness()
 
     # -- lifetime -------------------------------------------------------------------------
 
@@ -856,6 +864,7 @@ class Client:
         reply = self.request(w.ControlKind.REGISTER, client_id=self.client_id)
         self._take_id(reply)
         self._seq = 0
+        self._readiness.clear()
         return reply
 
     def join_lockstep(self, deadline_ms: int, policy: w.TimeoutPolicy | str = w.TimeoutPolicy.EVICT) -> Reply:
@@ -867,6 +876,7 @@ class Client:
         reply = self.request(w.ControlKind.JOIN, client_id=self.client_id, arg=ms, policy=pol)
         if self.client_id == 0:
             self._seq = 0
+            self._readiness.clear()
         self._take_id(reply)
         self._lockstep_ms = ms
         self._evicted_at = None
@@ -923,6 +933,9 @@ class Client:
                 self._poll_acks()
             if self._lockstep_ms is not None:
                 self._check_evicted()
+                newest = {"snapshot": self._last, "thin": self._last_thin, "summary": self._last_summary}
+                if stream in newest:
+                    self._resend_readiness(newest[stream])
             got = take()
             if got is not None:
                 return got
@@ -941,6 +954,8 @@ class Client:
             if now - start < self._spin:
                 continue  # poll again (wait="spin" or "hybrid")
             wait = min(deadline - now, next_check - now)
+            if self._lockstep_ms is not None:
+                wait = min(wait, _RESEND_LOOK)
             failure = None
             try:
                 p.snapshot_event.timed_wait(iox2.Duration.from_secs_f64(max(wait, 0.0)))
@@ -1259,7 +1274,33 @@ class Client:
         client_id: int | None = None,
     ) -> int:
         """A raw command (any kind value, any seq: for tests of the server's checks). Without
-        ``seq`` the client's next seq is used."""
+        ``seq`` the client's next seq is used.
+
+        While joined, an input or done sent with the next seq is this participant's readiness: a
+        wait for a snapshot (or summary) that sees neither its step come nor any answer of it for
+        a quarter of the deadline (at least 0.1 s) sends it again with the next seq, until the
+        deadline (PROTOCOL.md section 9, "A readiness command lost on the way"; logged as a
+        warning on the ``spheretrack`` logger). The answers of all its sendings reach
+        :meth:`acks` as one, under the seq returned here."""
+        own_seq = seq is None and client_id is None
+        seq = self._transmit(kind, apply_at_step, u, seq, client_id)
+        readiness = int(kind) in (int(w.CommandKind.INPUT), int(w.CommandKind.DONE))
+        if own_seq and readiness and self._lockstep_ms is not None:
+            newest = self._last or self._last_thin or self._last_summary
+            x, y, z = (float(c) for c in u)
+            epoch = None if newest is None else newest[0]
+            self._readiness.sent(int(kind), int(apply_at_step), (x, y, z), seq, epoch, time.monotonic())
+        return seq
+
+    def _transmit(
+        self,
+        kind: w.CommandKind | int,
+        apply_at_step: int,
+        u: Sequence[float] | np.ndarray,
+        seq: int | None,
+        client_id: int | None,
+    ) -> int:
+        """Sends a command (with the next seq unless ``seq`` is given) and wakes the server."""
         p = self._ports()
         if seq is None:
             self._seq += 1
@@ -1279,6 +1320,26 @@ class Client:
             raise IpcError(f"send a command: {_variant(e)}") from None
         p.wake.notify()
         return seq
+
+    def _resend_readiness(self, last: tuple[int, int] | None) -> None:
+        """Sends the last readiness command again when it is due (``last``: the newest snapshot
+        or summary of the stream waited on)."""
+        assert self._lockstep_ms is not None
+        now = time.monotonic()
+        due = self._readiness.due(now, self._lockstep_ms / 1000.0, self._seq, last)
+        if due is None:
+            return
+        seq = self._transmit(due.kind, due.apply_at_step, due.u, None, None)
+        self._readiness.resent(seq, now)
+        kind = "input" if due.kind == int(w.CommandKind.INPUT) else "done"
+        _log.warning(
+            "lockstep: no step after %s for step %d (seq %d) within %.3f s, and no answer: sent it again as seq %d",
+            kind,
+            due.apply_at_step,
+            due.first,
+            due.interval,
+            seq,
+        )
 
     def acks(self) -> list[Ack]:
         """The acks of this client's commands that arrived since the last call (eviction notices
@@ -1321,7 +1382,9 @@ class Client:
             if ack.status == w.AckStatus.EVICTED:
                 self._evicted_at = int(ack.step)
             else:
-                self._acks.append(Ack.from_wire(ack))
+                given: list[Ack] = []
+                self._readiness.answer(Ack.from_wire(ack), given)
+                self._acks.extend(given)
 
     def _check_evicted(self) -> None:
         """Evicted once an eviction notice came (the caller polled the acks)."""
