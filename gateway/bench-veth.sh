@@ -56,7 +56,7 @@ nsenter -t "$a" -n sh -c "ip addr add 10.78.0.1/24 dev bva$$ && ip link set bva$
 nsenter -t "$b" -n sh -c "ip addr add 10.78.0.2/24 dev bvb$$ && ip link set bvb$$ up"
 on() { local m=$1; shift; nsenter -t "$m" -n -m -- "$@"; }
 
-on "$a" $bin/sim-server serve --instance bench --scenario paper-complete-exact --pace lockstep --target-control external >"$work/server.log" 2>&1 &
+on "$a" $bin/sim-server serve --instance bench --scenario paper-complete-exact --pace lockstep --target-control external --until 1000000 >"$work/server.log" 2>&1 &
 on "$a" "${SIM_GATEWAY:-$gw/sim-gateway}" --role server --instance bench --zenoh-config $PWD/gateway/zenoh-listen.json5 --listen tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwa.log" 2>&1 &
 on "$b" "${SIM_GATEWAY:-$gw/sim-gateway}" --role client --instance bench --zenoh-config $PWD/gateway/zenoh-connect.json5 --connect tcp/10.78.0.1:7447 --wait "$wait" >"$work/gwb.log" 2>&1 &
 on "$a" $gw/examples/zenoh_ping pong --listen tcp/10.78.0.1:7450 >"$work/pong.log" 2>&1 &
