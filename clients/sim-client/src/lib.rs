@@ -1371,13 +1371,13 @@ impl Connection {
                 return Err(self.timed_out("command ack", timeout));
             };
             terminated()?;
-            if self.wait.spins_after(start.elapsed()) {
-                sim_protocol::wait::spin_turn(&mut turns);
-            } else if self.lockstep.is_some() {
+            match (self.wait.spins_after(start.elapsed()), &self.ports.snap) {
+                (true, _) => sim_protocol::wait::spin_turn(&mut turns),
                 // A refusal comes with no snapshot after it: look again within a millisecond.
-                let _ = self.snap()?.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(1)));
-            } else {
-                std::thread::sleep(Duration::from_micros(50));
+                (false, Some(snap)) if self.lockstep.is_some() => {
+                    let _ = snap.snapshot_event.timed_wait(|_| {}, left.min(Duration::from_millis(1)));
+                }
+                _ => std::thread::sleep(Duration::from_micros(50)),
             }
         }
     }
