@@ -1371,6 +1371,8 @@ impl Connection {
                 return Err(self.timed_out("command ack", timeout));
             };
             terminated()?;
+            // Its answer may wait on a readiness command lost on the way, as a snapshot may.
+            self.resend_readiness(self.last)?;
             match (self.wait.spins_after(start.elapsed()), &self.ports.snap) {
                 (true, _) => sim_protocol::wait::spin_turn(&mut turns),
                 // A refusal comes with no snapshot after it: look again within a millisecond.
