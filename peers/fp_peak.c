@@ -6,6 +6,11 @@
  *     (256-bit AVX, 512-bit AVX-512F). A chain covers its latency only when there are as many
  *     chains per port as the latency is long, so the peak is the best k, not a fixed count.
  *     Then the best k on every core at once (one thread each).
+ *   - the divider: sigma / sqrt(x) over an array in L1 (one vsqrtpd and one vdivpd a vector, as
+ *     the Cucker-Smale weight at beta = 1/2 of the pairwise kernel needs for every pair), at every
+ *     vector width, on 1 thread and on every core: square root and division share one unit on
+ *     today's x86-64 cores, whose throughput, not the multiply and add ports, then bounds the
+ *     pairs per second.
  *   - the memory bandwidth: a STREAM-style triad a[i] = b[i] + s*c[i] over arrays far beyond the
  *     caches, on 1 thread and on every core, counted as 24 bytes per element (STREAM's count) and
  *     as 32 (with the write-allocate read of a[]).
@@ -77,6 +82,29 @@ static double clock_ghz(void) {
 Y(1) Y(2) Y(3) Y(4) Y(5) Y(6)
 Z(1) Z(2) Z(3) Z(4) Z(5) Z(6) Z(7) Z(8) Z(10) Z(12) Z(14)
 
+/* The divider: out[j] = s / sqrt(x[j]) over DIV_N doubles in L1, `iters` times; the weights of
+ * the pairwise kernel at beta = 1/2 (1 + |q_i - q_j|^2 lies in [1, 5]: so do the x here). */
+#define DIV_N 512
+static double div_x[DIV_N] __attribute__((aligned(64)));
+
+#define DIVIDE(NAME, TGT, VT, W, SET1, LOAD, STORE, SQRT, DIV)                                    \
+    __attribute__((target(TGT), noinline)) static double NAME(long iters) {                     \
+        /* Each thread's own output (a shared one would bounce between the cores). */             \
+        double div_out[DIV_N] __attribute__((aligned(64)));                                       \
+        VT s = SET1(1.0);                                                                         \
+        __asm__ volatile("" : "+x"(s));                                                           \
+        for (long it = 0; it < iters; it++) {                                                     \
+            _Pragma("GCC unroll 8") for (int j = 0; j < DIV_N; j += W)                            \
+                STORE(div_out + j, DIV(s, SQRT(LOAD(div_x + j))));                                \
+            __asm__ volatile("" : : "r"(div_out) : "memory");                                     \
+        }                                                                                         \
+        return div_out[DIV_N - 1];                                                                \
+    }
+DIVIDE(div_ymm, "avx", __m256d, 4, _mm256_set1_pd, _mm256_load_pd, _mm256_store_pd, _mm256_sqrt_pd,
+       _mm256_div_pd)
+DIVIDE(div_zmm, "avx512f", __m512d, 8, _mm512_set1_pd, _mm512_load_pd, _mm512_store_pd, _mm512_sqrt_pd,
+       _mm512_div_pd)
+
 typedef double (*kernel)(long);
 struct variant {
     const char *unit;
@@ -92,8 +120,11 @@ static const struct variant variants[] = {
     {"avx512", 8, 12, zmm_12},  {"avx512", 8, 14, zmm_14},
 };
 
-/* Flops of one kernel call: 4·k vector operations per iteration. */
-static double flops(const struct variant *v, long iters) { return 4.0 * v->k * v->doubles * iters; }
+/* Flops of one kernel call: 4·k vector operations per iteration; for the divider (k = 0), its
+ * results (one sqrt and one division each). */
+static double flops(const struct variant *v, long iters) {
+    return v->k ? 4.0 * v->k * v->doubles * iters : (double)DIV_N * iters;
+}
 
 /* GFLOP/s of v on one thread, the best of 3 runs of about 0.2 s. */
 static double rate(const struct variant *v) {
@@ -225,6 +256,21 @@ int main(int argc, char **argv) {
     double all = rate_all(best, threads, best_rate);
     printf("peak (no FMA): %s, %d + %d chains: %.1f GFLOP/s on 1 thread, %.1f GFLOP/s on %d threads\n",
            best->unit, best->k, best->k, best_rate, all, threads);
+
+    for (int j = 0; j < DIV_N; j++) div_x[j] = 1.0 + 4.0 * j / DIV_N;
+    static const struct variant dividers[] = {{"avx2", 4, 0, div_ymm}, {"avx512", 8, 0, div_zmm}};
+    const struct variant *div_best = NULL;
+    double div_rate = 0;
+    for (size_t i = 0; i < sizeof dividers / sizeof *dividers; i++) {
+        const struct variant *v = &dividers[i];
+        if ((v->doubles == 8 && !has512) || (v->doubles == 4 && !has256)) continue;
+        double r = rate(v);
+        printf("%-6s divider, s / sqrt(x): %6.3f G/s on 1 thread = %5.2f cycles per vector\n", v->unit, r,
+               v->doubles * ghz / r);
+        if (r > div_rate) div_rate = r, div_best = v;
+    }
+    printf("divider: %s, %.3f G s/sqrt(x) per second on 1 thread, %.3f G on %d threads\n", div_best->unit, div_rate,
+           rate_all(div_best, threads, div_rate), threads);
 
     long n = 40L * 1000 * 1000; /* 3 arrays of 320 MB */
     double *a = malloc(n * 8), *b = malloc(n * 8), *c = malloc(n * 8);
