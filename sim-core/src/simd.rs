@@ -135,6 +135,8 @@ impl FromStr for VectorUnit {
 macro_rules! multiversion {
     ($vis:vis fn $name:ident<$(const $c:ident: $ct:ty),*>($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?
         => $body:ident) => {
+        // The unit is one argument more than the body's.
+        #[allow(clippy::too_many_arguments)]
         $vis fn $name<$(const $c: $ct),*>(unit: $crate::simd::CheckedUnit, $($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]

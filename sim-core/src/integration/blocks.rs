@@ -241,6 +241,7 @@ impl Block {
 /// stay in index order: the same bits on every unit).
 #[inline(always)]
 fn general_block_body(
+    vector_unit: CheckedUnit,
     model: &Model,
     stage: &Stage,
     y: &State,
@@ -250,7 +251,7 @@ fn general_block_body(
 ) {
     block.len = range.len();
     if let Some(kernel) = model.pairwise_sphere_kernel() {
-        model.pairwise_sphere_agents(kernel, range, y, stage, directions, |j, a, e| block.set(j, a, e));
+        model.pairwise_sphere_agents(vector_unit, kernel, range, y, stage, directions, |j, a, e| block.set(j, a, e));
         return;
     }
     for (j, i) in range.enumerate() {
@@ -259,7 +260,7 @@ fn general_block_body(
     }
 }
 
-multiversion!(fn general_block<>(model: &Model, stage: &Stage, y: &State, range: Range<usize>,
+multiversion!(fn general_block<>(vector_unit: CheckedUnit, model: &Model, stage: &Stage, y: &State, range: Range<usize>,
     directions: &[Vec3], block: &mut Block) => general_block_body);
 
 /// What the last pass of a step learns of one chunk of the state it writes, while the chunk is
@@ -352,7 +353,7 @@ pub(crate) fn for_blocks(
             let (q, p) = (y.q.slices().range(start..end), y.p.slices().range(start..end));
             model.local_block(stage, q, p, vector_unit, block.fill(len));
         } else {
-            general_block(vector_unit, model, stage, y, start..end, directions, &mut block);
+            general_block(vector_unit, vector_unit, model, stage, y, start..end, directions, &mut block);
         }
         visit(start - range.start, &block, len);
         kinetic.add(&block);

@@ -5,6 +5,7 @@
 //! for a block of agents ([`Model::local_block`]); both forms share [`Model::sphere_terms`], so
 //! they give the same bits.
 
+use super::tile::{self, TILE};
 use super::{ControlLaw, Cooperation, Geometry, Kernel, Model};
 use crate::det_math;
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues};
@@ -205,8 +206,10 @@ impl Model {
     /// pairwise sums over every other agent taken side by side ([`Model::pairwise_sphere_tile`]),
     /// each in its own index order, so with the bits of [`Model::agent`].
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn pairwise_sphere_agents(
         &self,
+        unit: CheckedUnit,
         kernel: Kernel,
         range: std::ops::Range<usize>,
         y: &State,
@@ -217,7 +220,7 @@ impl Model {
         debug_assert!(stage.sphere);
         for start in range.clone().step_by(TILE) {
             let tile = start..(start + TILE).min(range.end);
-            let cooperation = self.pairwise_sphere_tile(kernel, tile.clone(), &y.q);
+            let cooperation = self.pairwise_sphere_tile(unit, kernel, tile.clone(), &y.q);
             for (t, i) in tile.enumerate() {
                 let (a, e) = self.sphere_agent_with(i, y, &stage.f, directions, cooperation[t]);
                 out(i - range.start, a, e);
@@ -321,62 +324,74 @@ impl Model {
     /// over the other agents, each agent's sums in their own lane, in index order, with the
     /// expressions of [`Model::pairwise_sphere`] and [`Model::for_pair_blocks`] (the same bits),
     /// so that the lanes run as one vector where one agent's sums are chains of dependent
-    /// additions.
+    /// additions. The tile's positions are held component by component and a block's weights
+    /// agent j by agent j (`w[k·TILE + t]`), so that the weights' loop takes the lanes as one
+    /// vector and [`tile::add_block`] adds them as one.
     #[inline(always)]
-    fn pairwise_sphere_tile(&self, kernel: Kernel, tile: std::ops::Range<usize>, q: &Vectors) -> [Vec3; TILE] {
+    fn pairwise_sphere_tile(
+        &self,
+        unit: CheckedUnit,
+        kernel: Kernel,
+        tile: std::ops::Range<usize>,
+        q: &Vectors,
+    ) -> [Vec3; TILE] {
         let lanes = tile.len();
         debug_assert!(lanes <= TILE);
-        let mut qi = [Vec3::zeros(); TILE];
+        // Lanes beyond the tile hold the origin (finite weights) and add nothing (`index`).
+        let (mut qx, mut qy, mut qz) = ([0.0; TILE], [0.0; TILE], [0.0; TILE]);
         for (t, i) in tile.clone().enumerate() {
-            qi[t] = q.get(i);
+            let qi = q.get(i);
+            (qx[t], qy[t], qz[t]) = (qi.x, qi.y, qi.z);
         }
         let index: [usize; TILE] = std::array::from_fn(|t| if t < lanes { tile.start + t } else { usize::MAX });
         let (all, sigma) = (q.slices(), self.spec.sigma);
-        let (mut wx, mut wy, mut wz, mut projection) = ([0.0; TILE], [0.0; TILE], [0.0; TILE], [0.0; TILE]);
-        let mut w = [[0.0; PAIR_BLOCK]; TILE];
+        let mut sums = [[0.0; TILE]; 4];
+        let mut w = [0.0; PAIR_BLOCK * TILE];
         for start in (0..q.len()).step_by(PAIR_BLOCK) {
             let b = all.range(start..(start + PAIR_BLOCK).min(q.len()));
             let n = b.len();
-            for (t, w) in w.iter_mut().enumerate() {
-                let w = &mut w[..n];
-                match kernel {
-                    Kernel::Constant => w.fill(sigma),
-                    Kernel::CuckerSmale { beta } => {
-                        for (k, x) in w.iter_mut().enumerate() {
-                            let d = qi[t] - b.get(k);
-                            *x = 1.0 + dot(&d, &d);
+            let w = &mut w[..n * TILE];
+            match kernel {
+                Kernel::Constant => w.fill(sigma),
+                Kernel::CuckerSmale { beta } => {
+                    for (k, row) in w.chunks_exact_mut(TILE).enumerate() {
+                        let (x, y, z) = (b.x[k], b.y[k], b.z[k]);
+                        for t in 0..TILE {
+                            // `1 + dot(d, d)` of `d = q_i - q_j`, component by component.
+                            let (dx, dy, dz) = (qx[t] - x, qy[t] - y, qz[t] - z);
+                            row[t] = 1.0 + (dx * dx + dy * dy + dz * dz);
                         }
-                        if beta == 0.5 {
-                            for x in w.iter_mut() {
-                                *x = sigma / x.sqrt();
-                            }
-                        } else {
-                            det_math::pow_each(w, beta);
-                            for x in w.iter_mut() {
-                                *x = sigma / *x;
-                            }
+                    }
+                    if beta == 0.5 {
+                        for x in w.iter_mut() {
+                            *x = sigma / x.sqrt();
+                        }
+                    } else {
+                        det_math::pow_each(w, beta);
+                        for x in w.iter_mut() {
+                            *x = sigma / *x;
                         }
                     }
                 }
             }
-            // k indexes the block and every lane's row of weights at once.
-            #[allow(clippy::needless_range_loop)]
-            for k in 0..n {
-                let (j, qj) = (start + k, b.get(k));
-                for t in 0..TILE {
-                    // A select, not a branch: the lanes stay one vector (j = i adds nothing).
-                    let wk = w[t][k];
-                    let keep = j != index[t];
-                    wx[t] = if keep { wx[t] + qj.x * wk } else { wx[t] };
-                    wy[t] = if keep { wy[t] + qj.y * wk } else { wy[t] };
-                    wz[t] = if keep { wz[t] + qj.z * wk } else { wz[t] };
-                    projection[t] = if keep { projection[t] + wk * dot(&qi[t], &qj) } else { projection[t] };
+            // j = i adds nothing: its weight is made 0, and adding x·0 = ±0 leaves every sum as
+            // it was (a sum that starts at +0 is never -0, and s + ±0 = s for any other s; the
+            // positions are finite). A select on the weights, in a loop of its own, where one
+            // on the sums inside the next loop kept them from being vectorised.
+            if tile.start < start + n && start < tile.end {
+                for (k, row) in w.chunks_exact_mut(TILE).enumerate() {
+                    for t in 0..TILE {
+                        row[t] = if start + k != index[t] { row[t] } else { 0.0 };
+                    }
                 }
             }
+            tile::add_block(unit, w, [b.x, b.y, b.z], &[qx, qy, qz], &mut sums);
         }
+        let [wx, wy, wz, projection] = sums;
         std::array::from_fn(|t| {
-            let qq = dot(&qi[t], &qi[t]);
-            (Vec3::new(wx[t], wy[t], wz[t]) * qq - qi[t] * projection[t]) * self.inv_n
+            let qi = Vec3::new(qx[t], qy[t], qz[t]);
+            let qq = dot(&qi, &qi);
+            (Vec3::new(wx[t], wy[t], wz[t]) * qq - qi * projection[t]) * self.inv_n
         })
     }
 
@@ -431,10 +446,6 @@ impl Model {
 
 /// Agents per block of kernel weights ([`Model::for_pair_blocks`]): on the stack, in L1.
 const PAIR_BLOCK: usize = 64;
-
-/// Agents whose pairwise sums [`Model::pairwise_sphere_tile`] takes side by side: a 256-bit
-/// vector of them.
-const TILE: usize = 4;
 
 /// The mean-field cooperation `σ(|q|² q̄ - <q, q̄> q)` (`f.mean` holds `σ q̄`).
 #[inline(always)]

@@ -4,6 +4,7 @@
 //! which summation order, is the crate-private `integration`'s; the model knows nothing of it.
 
 mod agents;
+mod tile;
 
 pub(crate) use agents::{BlockOut, LocalAgent, LocalLoop, Small, Stage};
 
