@@ -3,8 +3,9 @@
 //! tile's agents side by side in one 512-bit vector (two 256-bit ones), every lane's sums in
 //! index order, with the operations of the scalar form one by one (no FMA), so the same bits on
 //! every unit. LLVM does not find this vectorisation itself: from the scalar form it kept the
-//! sums in scalar registers and on the stack (6.5 cycles a pair at N = 10³, where the lanes as
-//! vectors take the divider's ~1.4).
+//! sums in scalar registers and on the stack (6.5 cycles a pair at N = 10³). At β = ½ the
+//! weights are computed in the same loop ([`add_block_half`]), so that the divider, which bounds
+//! it, works beside the sums.
 
 use crate::simd::{CheckedUnit, VectorUnit};
 
@@ -35,6 +36,67 @@ pub(crate) fn add_block(unit: CheckedUnit, w: &[f64], [x, y, z]: [&[f64]; 3], q:
     }
 }
 
+/// The lanes of a tile whose own agent lies in a block: lane `t`'s is the block's agent
+/// `t + shift` (`shift` = the tile's first agent less the block's, wrapping), for `t < lanes`.
+#[derive(Clone, Copy)]
+pub(crate) struct Own {
+    pub(crate) shift: usize,
+    pub(crate) lanes: usize,
+}
+
+impl Own {
+    /// The lane whose own agent is the block's agent `k`, if any.
+    #[inline(always)]
+    fn lane(self, k: usize) -> Option<usize> {
+        let t = k.wrapping_sub(self.shift);
+        (t < self.lanes).then_some(t)
+    }
+}
+
+/// [`add_block`] with the Cucker–Smale weights at β = ½ computed in the same loop,
+/// `w = σ / sqrt(1 + ((dx·dx + dy·dy) + dz·dz))` of `d = q_i - q_j`, and 0 for an agent's own
+/// (see [`add_block`]): one loop, so that the square roots and divisions, which bound it, run
+/// beside the sums (in loops of their own they took half the time, the divider idle in the other).
+#[inline(always)]
+pub(crate) fn add_block_half(
+    unit: CheckedUnit,
+    sigma: f64,
+    [x, y, z]: [&[f64]; 3],
+    own: Own,
+    q: &TilePositions,
+    sums: &mut TileSums,
+) {
+    let n = x.len();
+    assert!(y.len() == n && z.len() == n, "a block");
+    match unit.unit() {
+        // SAFETY: as in `add_block`.
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx512 => unsafe { x86::add_block_half_avx512(sigma, [x, y, z], own, q, sums) },
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx2 => unsafe { x86::add_block_half_avx2(sigma, [x, y, z], own, q, sums) },
+        _ => add_block_half_scalar(sigma, [x, y, z], own, q, sums),
+    }
+}
+
+/// [`add_block_half`] lane by lane.
+#[inline(always)]
+fn add_block_half_scalar(sigma: f64, [x, y, z]: [&[f64]; 3], own: Own, q: &TilePositions, sums: &mut TileSums) {
+    let [qx, qy, qz] = q;
+    let [sx, sy, sz, sp] = sums;
+    for k in 0..x.len() {
+        let (xk, yk, zk) = (x[k], y[k], z[k]);
+        let own = own.lane(k);
+        for t in 0..TILE {
+            let (dx, dy, dz) = (qx[t] - xk, qy[t] - yk, qz[t] - zk);
+            let wk = if own == Some(t) { 0.0 } else { sigma / (1.0 + (dx * dx + dy * dy + dz * dz)).sqrt() };
+            sx[t] += xk * wk;
+            sy[t] += yk * wk;
+            sz[t] += zk * wk;
+            sp[t] += wk * (qx[t] * xk + qy[t] * yk + qz[t] * zk);
+        }
+    }
+}
+
 /// [`add_block`] lane by lane.
 #[inline(always)]
 fn add_block_scalar(w: &[f64], [x, y, z]: [&[f64]; 3], q: &TilePositions, sums: &mut TileSums) {
@@ -54,7 +116,7 @@ fn add_block_scalar(w: &[f64], [x, y, z]: [&[f64]; 3], q: &TilePositions, sums: 
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{TilePositions, TileSums, TILE};
+    use super::{Own, TilePositions, TileSums, TILE};
     use std::arch::x86_64::*;
 
     /// [`super::add_block`] on one 512-bit vector of lanes.
@@ -81,6 +143,99 @@ mod x86 {
             }
             for (l, v) in sums.iter_mut().zip(s) {
                 _mm512_storeu_pd(l.as_mut_ptr(), v);
+            }
+        }
+    }
+
+    /// [`super::add_block_half`] on one 512-bit vector of lanes.
+    ///
+    /// # Safety
+    ///
+    /// The CPU has AVX-512 F; `y`, `z` are as long as `x`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn add_block_half_avx512(
+        sigma: f64,
+        [x, y, z]: [&[f64]; 3],
+        own: Own,
+        q: &TilePositions,
+        sums: &mut TileSums,
+    ) {
+        // SAFETY: as in `add_block_avx512`.
+        unsafe {
+            let [qx, qy, qz] = q.map(|l| _mm512_loadu_pd(l.as_ptr()));
+            let (one, s8) = (_mm512_set1_pd(1.0), _mm512_set1_pd(sigma));
+            let mut s = sums.map(|l| _mm512_loadu_pd(l.as_ptr()));
+            for k in 0..x.len() {
+                let (xk, yk, zk) = (_mm512_set1_pd(x[k]), _mm512_set1_pd(y[k]), _mm512_set1_pd(z[k]));
+                let (dx, dy, dz) = (_mm512_sub_pd(qx, xk), _mm512_sub_pd(qy, yk), _mm512_sub_pd(qz, zk));
+                let dd =
+                    _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz));
+                let mut wk = _mm512_div_pd(s8, _mm512_sqrt_pd(_mm512_add_pd(one, dd)));
+                if let Some(t) = own.lane(k) {
+                    wk = _mm512_mask_mov_pd(wk, 1 << t, _mm512_setzero_pd());
+                }
+                s[0] = _mm512_add_pd(s[0], _mm512_mul_pd(xk, wk));
+                s[1] = _mm512_add_pd(s[1], _mm512_mul_pd(yk, wk));
+                s[2] = _mm512_add_pd(s[2], _mm512_mul_pd(zk, wk));
+                let qq =
+                    _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(qx, xk), _mm512_mul_pd(qy, yk)), _mm512_mul_pd(qz, zk));
+                s[3] = _mm512_add_pd(s[3], _mm512_mul_pd(wk, qq));
+            }
+            for (l, v) in sums.iter_mut().zip(s) {
+                _mm512_storeu_pd(l.as_mut_ptr(), v);
+            }
+        }
+    }
+
+    /// [`super::add_block_half`] on two 256-bit vectors of lanes.
+    ///
+    /// # Safety
+    ///
+    /// The CPU has AVX2; `y`, `z` are as long as `x`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn add_block_half_avx2(
+        sigma: f64,
+        [x, y, z]: [&[f64]; 3],
+        own: Own,
+        q: &TilePositions,
+        sums: &mut TileSums,
+    ) {
+        // SAFETY: as in `add_block_avx2`.
+        unsafe {
+            let (one, s4, zero) = (_mm256_set1_pd(1.0), _mm256_set1_pd(sigma), _mm256_setzero_pd());
+            for half in [0, TILE / 2] {
+                let [qx, qy, qz] = q.map(|l| _mm256_loadu_pd(l.as_ptr().add(half)));
+                let mut s = sums.map(|l| _mm256_loadu_pd(l.as_ptr().add(half)));
+                for k in 0..x.len() {
+                    let (xk, yk, zk) = (_mm256_set1_pd(x[k]), _mm256_set1_pd(y[k]), _mm256_set1_pd(z[k]));
+                    let (dx, dy, dz) = (_mm256_sub_pd(qx, xk), _mm256_sub_pd(qy, yk), _mm256_sub_pd(qz, zk));
+                    let dd = _mm256_add_pd(
+                        _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                        _mm256_mul_pd(dz, dz),
+                    );
+                    let mut wk = _mm256_div_pd(s4, _mm256_sqrt_pd(_mm256_add_pd(one, dd)));
+                    if let Some(t) = own.lane(k) {
+                        if (half..half + TILE / 2).contains(&t) {
+                            // The lane's mask: all ones in lane t - half.
+                            let lanes = _mm256_castsi256_pd(_mm256_cmpeq_epi64(
+                                _mm256_set1_epi64x((t - half) as i64),
+                                _mm256_set_epi64x(3, 2, 1, 0),
+                            ));
+                            wk = _mm256_blendv_pd(wk, zero, lanes);
+                        }
+                    }
+                    s[0] = _mm256_add_pd(s[0], _mm256_mul_pd(xk, wk));
+                    s[1] = _mm256_add_pd(s[1], _mm256_mul_pd(yk, wk));
+                    s[2] = _mm256_add_pd(s[2], _mm256_mul_pd(zk, wk));
+                    let qq = _mm256_add_pd(
+                        _mm256_add_pd(_mm256_mul_pd(qx, xk), _mm256_mul_pd(qy, yk)),
+                        _mm256_mul_pd(qz, zk),
+                    );
+                    s[3] = _mm256_add_pd(s[3], _mm256_mul_pd(wk, qq));
+                }
+                for (l, v) in sums.iter_mut().zip(s) {
+                    _mm256_storeu_pd(l.as_mut_ptr().add(half), v);
+                }
             }
         }
     }
@@ -145,6 +300,34 @@ mod tests {
             for unit in VectorUnit::ALL.into_iter().filter(|u| u.is_available()) {
                 let mut sums = start;
                 add_block(CheckedUnit::new(unit).unwrap(), w, [x, y, z], &q, &mut sums);
+                let bits = |s: &TileSums| s.map(|l| l.map(f64::to_bits));
+                prop_assert_eq!(bits(&sums), bits(&scalar), "{:?}, n = {}", unit, n);
+            }
+        }
+    }
+
+    proptest! {
+        /// The same of the fused weights at β = ½, an agent's own lane anywhere or nowhere.
+        #[test]
+        fn every_unit_adds_a_block_with_its_weights_with_the_scalar_bits(
+            n in 0usize..70,
+            shift in 0usize..80,
+            lanes in 0usize..=TILE,
+            sigma in 0.1f64..10.0,
+            data in proptest::collection::vec(finite(), 70 * 3 + 7 * TILE),
+        ) {
+            let (x, rest) = data.split_at(n);
+            let (y, rest) = rest.split_at(n);
+            let (z, rest) = rest.split_at(n);
+            let q: TilePositions = std::array::from_fn(|c| std::array::from_fn(|t| rest[c * TILE + t]));
+            let start: TileSums = std::array::from_fn(|c| std::array::from_fn(|t| rest[(3 + c) * TILE + t]));
+            // `shift` past 70 puts the tile beyond the block; wrapped, before it.
+            let own = Own { shift: shift.wrapping_sub(8), lanes };
+            let mut scalar = start;
+            add_block_half_scalar(sigma, [x, y, z], own, &q, &mut scalar);
+            for unit in VectorUnit::ALL.into_iter().filter(|u| u.is_available()) {
+                let mut sums = start;
+                add_block_half(CheckedUnit::new(unit).unwrap(), sigma, [x, y, z], own, &q, &mut sums);
                 let bits = |s: &TileSums| s.map(|l| l.map(f64::to_bits));
                 prop_assert_eq!(bits(&sums), bits(&scalar), "{:?}, n = {}", unit, n);
             }
