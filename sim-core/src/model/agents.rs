@@ -350,7 +350,7 @@ impl Model {
         for start in (0..q.len()).step_by(PAIR_BLOCK) {
             let b = all.range(start..(start + PAIR_BLOCK).min(q.len()));
             let n = b.len();
-            if kernel == (Kernel::CuckerSmale { beta: 0.5 }) {
+            if kernel == (Kernel::CuckerSmale { beta: 0.5 }) && tile::fuses_half(unit) {
                 let own = tile::Own { shift: tile.start.wrapping_sub(start), lanes };
                 tile::add_block_half(unit, sigma, [b.x, b.y, b.z], own, &[qx, qy, qz], &mut sums);
                 continue;

@@ -53,6 +53,13 @@ impl Own {
     }
 }
 
+/// Whether [`add_block_half`] is the faster way on `unit`: on the baseline unit, whose loop is
+/// scalar, the weights' own loop runs two lanes a vector and wins (whole runs, N = 10³: fused
+/// 1.14× the time of the build before the tile, split 0.96×).
+pub(crate) fn fuses_half(unit: CheckedUnit) -> bool {
+    matches!(unit.unit(), VectorUnit::Avx2 | VectorUnit::Avx512)
+}
+
 /// [`add_block`] with the Cucker–Smale weights at β = ½ computed in the same loop,
 /// `w = σ / sqrt(1 + ((dx·dx + dy·dy) + dz·dz))` of `d = q_i - q_j`, and 0 for an agent's own
 /// (see [`add_block`]): one loop, so that the square roots and divisions, which bound it, run
