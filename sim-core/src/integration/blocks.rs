@@ -238,7 +238,8 @@ impl Block {
 /// The accelerations and kinetic terms of the agents `range` (at most [`BLOCK`]) of any model but the
 /// local sphere's into `block`, agent by agent: compiled for each vector unit, so that the
 /// pairwise kernels' distances and weights run on its vectors (the sums over the other agents
-/// stay in index order: the same bits on every unit).
+/// stay in index order: the same bits on every unit). `vector_unit` is the unit this copy is
+/// compiled for, which the loops written per unit (`model::tile`) take.
 #[inline(always)]
 fn general_block_body(
     vector_unit: CheckedUnit,

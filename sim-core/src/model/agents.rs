@@ -381,8 +381,8 @@ impl Model {
             }
             // j = i adds nothing: its weight is made 0, and adding x·0 = ±0 leaves every sum as
             // it was (a sum that starts at +0 is never -0, and s + ±0 = s for any other s; the
-            // positions are finite). A select on the weights, in a loop of its own, where one
-            // on the sums inside the next loop kept them from being vectorised.
+            // positions are finite). The select is on the weights, in a loop of its own, so that
+            // `tile::add_block` adds whole vectors.
             if tile.start < start + n && start < tile.end {
                 for (k, row) in w.chunks_exact_mut(TILE).enumerate() {
                     for t in 0..TILE {
