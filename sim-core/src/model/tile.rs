@@ -62,7 +62,7 @@ pub(crate) fn fuses_half(unit: CheckedUnit) -> bool {
 
 /// [`add_block`] with the Cucker–Smale weights at β = ½ computed in the same loop,
 /// `w = σ / sqrt(1 + ((dx·dx + dy·dy) + dz·dz))` of `d = q_i - q_j`, and 0 for an agent's own
-/// (see [`add_block`]): one loop, so that the square roots and divisions, which bound it, run
+/// ([`Own`]): one loop, so that the square roots and divisions, which bound it, run
 /// beside the sums (in loops of their own they took half the time, the divider idle in the other).
 #[inline(always)]
 pub(crate) fn add_block_half(
