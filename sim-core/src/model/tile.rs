@@ -89,34 +89,34 @@ pub(crate) fn add_block_half(
 #[inline(always)]
 fn add_block_half_scalar(sigma: f64, [x, y, z]: [&[f64]; 3], own: Own, q: &TilePositions, sums: &mut TileSums) {
     let [qx, qy, qz] = q;
-    let [sx, sy, sz, sp] = sums;
     for k in 0..x.len() {
         let (xk, yk, zk) = (x[k], y[k], z[k]);
         let own = own.lane(k);
         for t in 0..TILE {
             let (dx, dy, dz) = (qx[t] - xk, qy[t] - yk, qz[t] - zk);
             let wk = if own == Some(t) { 0.0 } else { sigma / (1.0 + (dx * dx + dy * dy + dz * dz)).sqrt() };
-            sx[t] += xk * wk;
-            sy[t] += yk * wk;
-            sz[t] += zk * wk;
-            sp[t] += wk * (qx[t] * xk + qy[t] * yk + qz[t] * zk);
+            add_pair(sums, q, t, [xk, yk, zk], wk);
         }
     }
+}
+
+/// Lane `t`'s sums plus agent j's (at `[xk, yk, zk]`) with weight `wk`, as [`add_block`] says.
+#[inline(always)]
+fn add_pair(sums: &mut TileSums, [qx, qy, qz]: &TilePositions, t: usize, [xk, yk, zk]: [f64; 3], wk: f64) {
+    let [sx, sy, sz, sp] = sums;
+    sx[t] += xk * wk;
+    sy[t] += yk * wk;
+    sz[t] += zk * wk;
+    sp[t] += wk * (qx[t] * xk + qy[t] * yk + qz[t] * zk);
 }
 
 /// [`add_block`] lane by lane.
 #[inline(always)]
 fn add_block_scalar(w: &[f64], [x, y, z]: [&[f64]; 3], q: &TilePositions, sums: &mut TileSums) {
-    let [qx, qy, qz] = q;
-    let [sx, sy, sz, sp] = sums;
     for (k, row) in w.chunks_exact(TILE).enumerate() {
         let (xk, yk, zk) = (x[k], y[k], z[k]);
-        for t in 0..TILE {
-            let wk = row[t];
-            sx[t] += xk * wk;
-            sy[t] += yk * wk;
-            sz[t] += zk * wk;
-            sp[t] += wk * (qx[t] * xk + qy[t] * yk + qz[t] * zk);
+        for (t, &wk) in row.iter().enumerate() {
+            add_pair(sums, q, t, [xk, yk, zk], wk);
         }
     }
 }
@@ -125,6 +125,28 @@ fn add_block_scalar(w: &[f64], [x, y, z]: [&[f64]; 3], q: &TilePositions, sums: 
 mod x86 {
     use super::{Own, TilePositions, TileSums, TILE};
     use std::arch::x86_64::*;
+
+    /// [`super::add_pair`] for the lanes of one 512-bit vector.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn add_pair_avx512(s: &mut [__m512d; 4], [qx, qy, qz]: [__m512d; 3], [xk, yk, zk]: [__m512d; 3], wk: __m512d) {
+        s[0] = _mm512_add_pd(s[0], _mm512_mul_pd(xk, wk));
+        s[1] = _mm512_add_pd(s[1], _mm512_mul_pd(yk, wk));
+        s[2] = _mm512_add_pd(s[2], _mm512_mul_pd(zk, wk));
+        let qq = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(qx, xk), _mm512_mul_pd(qy, yk)), _mm512_mul_pd(qz, zk));
+        s[3] = _mm512_add_pd(s[3], _mm512_mul_pd(wk, qq));
+    }
+
+    /// [`super::add_pair`] for the lanes of one 256-bit vector.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn add_pair_avx2(s: &mut [__m256d; 4], [qx, qy, qz]: [__m256d; 3], [xk, yk, zk]: [__m256d; 3], wk: __m256d) {
+        s[0] = _mm256_add_pd(s[0], _mm256_mul_pd(xk, wk));
+        s[1] = _mm256_add_pd(s[1], _mm256_mul_pd(yk, wk));
+        s[2] = _mm256_add_pd(s[2], _mm256_mul_pd(zk, wk));
+        let qq = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, xk), _mm256_mul_pd(qy, yk)), _mm256_mul_pd(qz, zk));
+        s[3] = _mm256_add_pd(s[3], _mm256_mul_pd(wk, qq));
+    }
 
     /// [`super::add_block`] on one 512-bit vector of lanes.
     ///
@@ -141,12 +163,7 @@ mod x86 {
             for k in 0..x.len() {
                 let wk = _mm512_loadu_pd(w.as_ptr().add(k * TILE));
                 let (xk, yk, zk) = (_mm512_set1_pd(x[k]), _mm512_set1_pd(y[k]), _mm512_set1_pd(z[k]));
-                s[0] = _mm512_add_pd(s[0], _mm512_mul_pd(xk, wk));
-                s[1] = _mm512_add_pd(s[1], _mm512_mul_pd(yk, wk));
-                s[2] = _mm512_add_pd(s[2], _mm512_mul_pd(zk, wk));
-                let qq =
-                    _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(qx, xk), _mm512_mul_pd(qy, yk)), _mm512_mul_pd(qz, zk));
-                s[3] = _mm512_add_pd(s[3], _mm512_mul_pd(wk, qq));
+                add_pair_avx512(&mut s, [qx, qy, qz], [xk, yk, zk], wk);
             }
             for (l, v) in sums.iter_mut().zip(s) {
                 _mm512_storeu_pd(l.as_mut_ptr(), v);
@@ -181,12 +198,7 @@ mod x86 {
                 if let Some(t) = own.lane(k) {
                     wk = _mm512_mask_mov_pd(wk, 1 << t, _mm512_setzero_pd());
                 }
-                s[0] = _mm512_add_pd(s[0], _mm512_mul_pd(xk, wk));
-                s[1] = _mm512_add_pd(s[1], _mm512_mul_pd(yk, wk));
-                s[2] = _mm512_add_pd(s[2], _mm512_mul_pd(zk, wk));
-                let qq =
-                    _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(qx, xk), _mm512_mul_pd(qy, yk)), _mm512_mul_pd(qz, zk));
-                s[3] = _mm512_add_pd(s[3], _mm512_mul_pd(wk, qq));
+                add_pair_avx512(&mut s, [qx, qy, qz], [xk, yk, zk], wk);
             }
             for (l, v) in sums.iter_mut().zip(s) {
                 _mm512_storeu_pd(l.as_mut_ptr(), v);
@@ -231,14 +243,7 @@ mod x86 {
                             wk = _mm256_blendv_pd(wk, zero, lanes);
                         }
                     }
-                    s[0] = _mm256_add_pd(s[0], _mm256_mul_pd(xk, wk));
-                    s[1] = _mm256_add_pd(s[1], _mm256_mul_pd(yk, wk));
-                    s[2] = _mm256_add_pd(s[2], _mm256_mul_pd(zk, wk));
-                    let qq = _mm256_add_pd(
-                        _mm256_add_pd(_mm256_mul_pd(qx, xk), _mm256_mul_pd(qy, yk)),
-                        _mm256_mul_pd(qz, zk),
-                    );
-                    s[3] = _mm256_add_pd(s[3], _mm256_mul_pd(wk, qq));
+                    add_pair_avx2(&mut s, [qx, qy, qz], [xk, yk, zk], wk);
                 }
                 for (l, v) in sums.iter_mut().zip(s) {
                     _mm256_storeu_pd(l.as_mut_ptr().add(half), v);
@@ -262,14 +267,7 @@ mod x86 {
                 for k in 0..x.len() {
                     let wk = _mm256_loadu_pd(w.as_ptr().add(k * TILE + half));
                     let (xk, yk, zk) = (_mm256_set1_pd(x[k]), _mm256_set1_pd(y[k]), _mm256_set1_pd(z[k]));
-                    s[0] = _mm256_add_pd(s[0], _mm256_mul_pd(xk, wk));
-                    s[1] = _mm256_add_pd(s[1], _mm256_mul_pd(yk, wk));
-                    s[2] = _mm256_add_pd(s[2], _mm256_mul_pd(zk, wk));
-                    let qq = _mm256_add_pd(
-                        _mm256_add_pd(_mm256_mul_pd(qx, xk), _mm256_mul_pd(qy, yk)),
-                        _mm256_mul_pd(qz, zk),
-                    );
-                    s[3] = _mm256_add_pd(s[3], _mm256_mul_pd(wk, qq));
+                    add_pair_avx2(&mut s, [qx, qy, qz], [xk, yk, zk], wk);
                 }
                 for (l, v) in sums.iter_mut().zip(s) {
                     _mm256_storeu_pd(l.as_mut_ptr().add(half), v);
