@@ -17,6 +17,8 @@
 //! `sqrt`, correctly rounded IEEE operations that need no wrapper (`f64::sqrt` is the `sqrtsd`
 //! instruction, never a library call).
 
+pub(crate) mod vector;
+
 /// `sin x` (radians).
 #[inline]
 pub fn sin(x: f64) -> f64 {
@@ -85,19 +87,46 @@ pub(crate) fn pow_each(xs: &mut [f64], y: f64) {
     }
 }
 
+/// [`pow_each`] with `unit`'s vectors ([`vector`]): the same bits.
+#[inline]
+pub(crate) fn pow_each_on(unit: crate::simd::CheckedUnit, xs: &mut [f64], y: f64) {
+    use crate::simd::VectorUnit;
+    match unit.unit() {
+        // SAFETY: a `CheckedUnit` is built only by `CheckedUnit::new`, which found the unit on
+        // this CPU.
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx512 => unsafe { vector::pow_each_avx512(xs, y) },
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx2 => unsafe { vector::pow_each_avx2(xs, y) },
+        _ => pow_each(xs, y),
+    }
+}
+
+/// libm's `log2` constants (msun's e_log2.c): `1/ln 2` in two parts and the polynomial's.
+const IVLN2HI: f64 = f64::from_bits(0x3ff7_1547_6520_0000);
+const IVLN2LO: f64 = f64::from_bits(0x3de7_05fc_2eef_a200);
+const LG1: f64 = f64::from_bits(0x3fe5_5555_5555_5593);
+const LG2: f64 = f64::from_bits(0x3fd9_9999_9997_fa04);
+const LG3: f64 = f64::from_bits(0x3fd2_4924_9422_9359);
+const LG4: f64 = f64::from_bits(0x3fcc_71c5_1d8e_78af);
+const LG5: f64 = f64::from_bits(0x3fc7_4664_96cb_03de);
+const LG6: f64 = f64::from_bits(0x3fc3_9a09_d078_c69f);
+const LG7: f64 = f64::from_bits(0x3fc2_f112_df3e_5244);
+
+/// libm's `exp2` constants (msun's s_exp2.c): the table's size, the rounding constant that puts
+/// `t`'s table index and exponent in its low bits, and the polynomial's.
+const TBLSIZE: u32 = 256;
+const REDUX: f64 = f64::from_bits(0x4338_0000_0000_0000) / TBLSIZE as f64;
+const P1: f64 = f64::from_bits(0x3fe6_2e42_fefa_39ef);
+const P2: f64 = f64::from_bits(0x3fce_bfbd_ff82_c575);
+const P3: f64 = f64::from_bits(0x3fac_6b08_d704_a0a6);
+const P4: f64 = f64::from_bits(0x3f83_b2ab_88f7_0400);
+const P5: f64 = f64::from_bits(0x3f55_d880_0387_5c74);
+
 /// libm's `log2` (FreeBSD msun's e_log2.c) on its path for a positive normal finite `x`, and
 /// whether `x` is such a number (for any other `x` the value is meaningless).
 #[inline(always)]
 fn log2_common(x: f64) -> (f64, bool) {
-    const IVLN2HI: f64 = f64::from_bits(0x3ff7_1547_6520_0000);
-    const IVLN2LO: f64 = f64::from_bits(0x3de7_05fc_2eef_a200);
-    const LG1: f64 = f64::from_bits(0x3fe5_5555_5555_5593);
-    const LG2: f64 = f64::from_bits(0x3fd9_9999_9997_fa04);
-    const LG3: f64 = f64::from_bits(0x3fd2_4924_9422_9359);
-    const LG4: f64 = f64::from_bits(0x3fcc_71c5_1d8e_78af);
-    const LG5: f64 = f64::from_bits(0x3fc7_4664_96cb_03de);
-    const LG6: f64 = f64::from_bits(0x3fc3_9a09_d078_c69f);
-    const LG7: f64 = f64::from_bits(0x3fc2_f112_df3e_5244);
     let ui = x.to_bits();
     let hx = (ui >> 32) as u32;
     // libm's special cases are zero, negative, subnormal, infinite and NaN; x = 1, which libm
@@ -130,28 +159,21 @@ fn log2_common(x: f64) -> (f64, bool) {
 /// that range (NaN is not).
 #[inline(always)]
 fn exp2_common(t: f64) -> (f64, bool) {
-    const TBLSIZE: u32 = 256;
-    let redux = f64::from_bits(0x4338_0000_0000_0000) / TBLSIZE as f64;
-    let p1 = f64::from_bits(0x3fe6_2e42_fefa_39ef);
-    let p2 = f64::from_bits(0x3fce_bfbd_ff82_c575);
-    let p3 = f64::from_bits(0x3fac_6b08_d704_a0a6);
-    let p4 = f64::from_bits(0x3f83_b2ab_88f7_0400);
-    let p5 = f64::from_bits(0x3f55_d880_0387_5c74);
     let ix = (t.to_bits() >> 32) & 0x7fff_ffff;
     let ok = ix < 0x408f_f000;
     // |t| < 2^-54: libm returns 1 + t.
     let tiny = ix < 0x3c90_0000;
     // Reduce t, computing z, i0 and k.
-    let ui = (t + redux).to_bits();
+    let ui = (t + REDUX).to_bits();
     let i0 = (ui as u32).wrapping_add(TBLSIZE / 2);
     let ku = i0 / TBLSIZE * TBLSIZE;
     let ki = (ku as i32) / TBLSIZE as i32;
     let i0 = (i0 % TBLSIZE) as usize;
-    let uf = f64::from_bits(ui) - redux;
+    let uf = f64::from_bits(ui) - REDUX;
     let z = t - uf;
     let e = f64::from_bits(EXP2_TBL[2 * i0]);
     let z = z - f64::from_bits(EXP2_TBL[2 * i0 + 1]);
-    let r = e + e * z * (p1 + z * (p2 + z * (p3 + z * (p4 + z * p5))));
+    let r = e + e * z * (P1 + z * (P2 + z * (P3 + z * (P4 + z * P5))));
     // libm's scalbn(r, ki), which for -1022 ≤ ki ≤ 1023 (|t| < 1022 gives them) is one product.
     let scaled = r * f64::from_bits((((0x3ff + ki) as u64) & 0x7ff) << 52);
     (if tiny { 1.0 + t } else { scaled }, ok)

@@ -40,6 +40,8 @@ fn thread_count_does_not_change_a_bit() {
         (vec!["random.n=5000"], 20),
         (vec!["random.n=5000", "law=paper", "projection=true"], 20),
         (vec!["random.n=2100", "kernel=cucker-smale", "beta=0.5"], 3),
+        // The pairs taken at once on AVX-512 (model::pairs): anti-diagonals of 1 to 11 tasks.
+        (vec!["random.n=700", "kernel=cucker-smale", "beta=0.3"], 2),
         (vec!["random.n=1500", "psi=1.0", "k0=10.0"], 3),
         (vec!["random.n=3000", "model=flat", "law=target", "psi=0.5"], 20),
     ] {
@@ -65,6 +67,10 @@ fn vector_units_do_not_change_a_bit() {
         vec!["random.n=300", "law=none", "k0=3.0"],
         vec!["random.n=300", "law=paper"],
         vec!["random.n=7", "k0=1.0"],
+        // Pairwise kernels: the tiles of 8 agents on AVX2, the pairs at once on AVX-512 (a short
+        // last tile, a short last super-tile), the square root and the power, with flocking.
+        vec!["random.n=300", "kernel=cucker-smale", "beta=0.3"],
+        vec!["random.n=37", "kernel=cucker-smale", "beta=0.5", "psi=0.5"],
     ] {
         let baseline = run_on(&overrides, 1, Some(VectorUnit::Baseline), 20);
         for &unit in &units {

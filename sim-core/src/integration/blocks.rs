@@ -12,7 +12,7 @@
 //!   ([`tree_sum`]), which a run split into ranges of whole chunks can compute part by part
 //!   ([`subtrees`], [`tree_of_ranges`]) with the same bits (`crate::split`).
 
-use crate::model::{BlockOut, Model, Stage};
+use crate::model::{BlockOut, Model, PairSums, Stage};
 use crate::parallel::{n_chunks, Exec};
 use crate::simd::{multiversion, CheckedUnit};
 use crate::state::State;
@@ -247,22 +247,25 @@ fn general_block_body(
     stage: &Stage,
     y: &State,
     range: Range<usize>,
-    directions: &[Vec3],
+    pre: &PerAgent,
     block: &mut Block,
 ) {
     block.len = range.len();
     if let Some(kernel) = model.pairwise_sphere_kernel() {
-        model.pairwise_sphere_agents(vector_unit, kernel, range, y, stage, directions, |j, a, e| block.set(j, a, e));
+        let (directions, pairs) = (&pre.directions[..], &pre.pairs);
+        model.pairwise_sphere_agents(vector_unit, kernel, range, y, stage, directions, pairs, |j, a, e| {
+            block.set(j, a, e)
+        });
         return;
     }
     for (j, i) in range.enumerate() {
-        let (a, e) = model.agent(i, y, stage, directions);
+        let (a, e) = model.agent(i, y, stage, &pre.directions);
         block.set(j, a, e);
     }
 }
 
 multiversion!(fn general_block<>(vector_unit: CheckedUnit, model: &Model, stage: &Stage, y: &State, range: Range<usize>,
-    directions: &[Vec3], block: &mut Block) => general_block_body);
+    pre: &PerAgent, block: &mut Block) => general_block_body);
 
 /// What the last pass of a step learns of one chunk of the state it writes, while the chunk is
 /// in cache.
@@ -280,7 +283,7 @@ pub(crate) struct FinalChunkSums {
 /// and the per-chunk partials of every reduction.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Scratch {
-    pub(crate) directions: Vec<Vec3>,
+    pub(crate) pre: PerAgent,
     sums: Vec<Vec3>,
     pub(crate) kinetic: Vec<f64>,
     /// Per chunk of a stage pass: the kinetic sum and the sum of the positions it wrote.
@@ -294,13 +297,22 @@ impl Scratch {
     pub(crate) fn new(n: usize, chunk: usize) -> Self {
         let k = n_chunks(n, chunk);
         Scratch {
-            directions: vec![Vec3::zeros(); n],
+            pre: PerAgent { directions: vec![Vec3::zeros(); n], pairs: PairSums::default() },
             sums: vec![Vec3::zeros(); k],
             kinetic: vec![0.0; k],
             stage_sums: vec![(0.0, Vec3::zeros()); k],
             finals: vec![FinalChunkSums::default(); k],
         }
     }
+}
+
+/// What a stage computes for every agent before its passes: the directions `q/|q|` for
+/// flocking on the sphere, and the pairwise sums when they are taken at once
+/// ([`Model::pairs_at_once`]).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PerAgent {
+    pub(crate) directions: Vec<Vec3>,
+    pub(crate) pairs: PairSums,
 }
 
 /// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means and, for
@@ -316,7 +328,7 @@ pub(crate) fn prepare(
     exec: &Exec,
 ) -> Stage {
     let mut stage = model.stage_frame(u, y);
-    let Scratch { directions, sums, .. } = scratch;
+    let Scratch { pre, sums, .. } = scratch;
     if model.spec().cooperation == crate::Cooperation::MeanField {
         let sum = positions.unwrap_or_else(|| chunked_sum(exec, model.chunk(), &y.q, sums));
         stage.set_mean_of_sum(model, sum);
@@ -326,7 +338,11 @@ pub(crate) fn prepare(
     }
     if model.needs_directions() {
         // O(N) against the O(N²) flocking sum it serves: serial is fine.
-        model.directions(&y.q, directions);
+        model.directions(&y.q, &mut pre.directions);
+    }
+    match model.pairs_at_once(exec) {
+        Some(beta) => pre.pairs.compute(model, beta, &y.q, exec),
+        None => pre.pairs.forget(),
     }
     stage
 }
@@ -340,7 +356,7 @@ pub(crate) fn for_blocks(
     stage: &Stage,
     y: &State,
     range: Range<usize>,
-    directions: &[Vec3],
+    pre: &PerAgent,
     vector_unit: CheckedUnit,
     mut visit: impl FnMut(usize, &Block, usize),
 ) -> f64 {
@@ -354,7 +370,7 @@ pub(crate) fn for_blocks(
             let (q, p) = (y.q.slices().range(start..end), y.p.slices().range(start..end));
             model.local_block(stage, q, p, vector_unit, block.fill(len));
         } else {
-            general_block(vector_unit, vector_unit, model, stage, y, start..end, directions, &mut block);
+            general_block(vector_unit, vector_unit, model, stage, y, start..end, pre, &mut block);
         }
         visit(start - range.start, &block, len);
         kinetic.add(&block);

@@ -5,7 +5,7 @@
 //! data stream through memory four times per step, not eight. [`Model::derivative`] is its first
 //! pass without the updates.
 
-use super::blocks::{chunk_sum, for_blocks, prepare, FinalChunkSums, Scratch};
+use super::blocks::{chunk_sum, for_blocks, prepare, FinalChunkSums, PerAgent, Scratch};
 use super::updates::{final_update, small_final, small_stage, stage_update};
 use super::{combine_finals, ChunkHashes, Input, Rk4};
 use crate::hash::chunk_hash;
@@ -72,12 +72,12 @@ impl Model {
     fn derivative_into(&self, u: &Vec3, y: &State, dy: &mut State, scratch: &mut Scratch, exec: &Exec) {
         assert_eq!(scratch.kinetic.len(), n_chunks(self.n(), self.chunk()), "scratch of another shape");
         let stage = prepare(self, u, y, scratch, None, exec);
-        let Scratch { directions, kinetic, .. } = scratch;
-        let directions: &[Vec3] = directions;
+        let Scratch { pre, kinetic, .. } = scratch;
+        let pre: &PerAgent = pre;
         let chunk = self.chunk();
         exec.map_chunks(chunk, (&mut dy.q, &mut dy.p), kinetic, |c, (mut dq, mut dp)| {
             let base = c * chunk;
-            for_blocks(self, &stage, y, base..base + dq.len(), directions, exec.checked_unit(), |start, block, len| {
+            for_blocks(self, &stage, y, base..base + dq.len(), pre, exec.checked_unit(), |start, block, len| {
                 for j in 0..len {
                     dq.set(start + j, y.p.get(base + start + j));
                     dp.set(start + j, block.get(j));
@@ -114,8 +114,8 @@ impl Pass<'_> {
         let (model, exec, replicas) = (self.model, self.exec, self.replicas);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
         let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
-        let Scratch { directions, stage_sums, .. } = scratch;
-        let directions: &[Vec3] = directions;
+        let Scratch { pre, stage_sums, .. } = scratch;
+        let pre: &PerAgent = pre;
         let (chunk, vector_unit) = (model.chunk(), exec.checked_unit());
         let (chunks, agents) = own(model, replicas, next.q.len());
         let a = || agents.clone();
@@ -127,7 +127,7 @@ impl Pass<'_> {
             exec.map_chunks(chunk, parts, stage_sums, |c, ((mut nq, mut np), (mut aq, mut ap))| {
                 let base = (chunks.start + c) * chunk;
                 let r = base..base + nq.len();
-                let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
+                let kinetic = for_blocks(model, &stage, input, r, pre, vector_unit, |start, block, len| {
                     let (i, j) = (base + start, start..start + len);
                     let (dq, yq, yp) =
                         (input.p.slices().range(i..i + len), y.q.slices().range(i..i + len), y.p.slices());
@@ -170,8 +170,8 @@ impl Pass<'_> {
         let (model, exec, replicas) = (self.model, self.exec, self.replicas);
         let (acc_q, acc_p, scratch) = (&mut *self.acc_q, &mut *self.acc_p, &mut *self.scratch);
         let stage = prepare(model, u, input, scratch, self.sum.take(), exec);
-        let Scratch { directions, finals, .. } = scratch;
-        let directions: &[Vec3] = directions;
+        let Scratch { pre, finals, .. } = scratch;
+        let pre: &PerAgent = pre;
         let (chunk, vector_unit, hash) = (model.chunk(), exec.checked_unit(), hashes.on);
         let (chunks, agents) = own(model, replicas, y.q.len());
         let sum_next = model.spec().cooperation == Cooperation::MeanField && replicas.is_none();
@@ -182,7 +182,7 @@ impl Pass<'_> {
             exec.map_chunks(chunk, parts, own_finals, |c, ((mut yq, mut yp), (mut aq, mut ap))| {
                 let base = (chunks.start + c) * chunk;
                 let r = base..base + yq.len();
-                let kinetic = for_blocks(model, &stage, input, r, directions, vector_unit, |start, block, len| {
+                let kinetic = for_blocks(model, &stage, input, r, pre, vector_unit, |start, block, len| {
                     let (i, j) = (base + start, start..start + len);
                     let dq = input.p.slices().range(i..i + len);
                     let (yq, yp, aq, ap) =

@@ -5,11 +5,13 @@
 //! for a block of agents ([`Model::local_block`]); both forms share [`Model::sphere_terms`], so
 //! they give the same bits.
 
+use super::pairs::{cooperation_of, PairSums};
 use super::tile::{self, TILE};
 use super::{ControlLaw, Cooperation, Geometry, Kernel, Model};
 use crate::det_math;
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues};
-use crate::simd::{multiversion, CheckedUnit};
+use crate::parallel::Exec;
+use crate::simd::{multiversion, CheckedUnit, VectorUnit};
 use crate::state::{Body, State};
 use crate::vectors::{Slices, Vectors};
 use crate::Vec3;
@@ -204,7 +206,8 @@ impl Model {
 
     /// [`Model::agent`] on the sphere with a pairwise kernel, for the agents `range` at once: their
     /// pairwise sums over every other agent taken side by side ([`Model::pairwise_sphere_tile`]),
-    /// each in its own index order, so with the bits of [`Model::agent`].
+    /// each in its own index order, so with the bits of [`Model::agent`]; or read from `pairs`
+    /// when it holds the stage's (the same bits).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn pairwise_sphere_agents(
@@ -215,9 +218,18 @@ impl Model {
         y: &State,
         stage: &Stage,
         directions: &[Vec3],
+        pairs: &PairSums,
         mut out: impl FnMut(usize, Vec3, f64),
     ) {
         debug_assert!(stage.sphere);
+        if pairs.cooperation(self, 0).is_some() {
+            for i in range.clone() {
+                let cooperation = pairs.cooperation(self, i).unwrap_or_default();
+                let (a, e) = self.sphere_agent_with(i, y, &stage.f, directions, cooperation);
+                out(i - range.start, a, e);
+            }
+            return;
+        }
         for start in range.clone().step_by(TILE) {
             let tile = start..(start + TILE).min(range.end);
             let cooperation = self.pairwise_sphere_tile(unit, kernel, tile.clone(), &y.q);
@@ -225,6 +237,18 @@ impl Model {
                 let (a, e) = self.sphere_agent_with(i, y, &stage.f, directions, cooperation[t]);
                 out(i - range.start, a, e);
             }
+        }
+    }
+
+    /// The β of a Cucker–Smale kernel on the sphere whose sums [`PairSums::compute`] takes for
+    /// all agents at once on `exec`: on AVX-512 (its tile pairs are written for it), and not
+    /// in a run split across processes (each of which computes only its own agents).
+    pub(crate) fn pairs_at_once(&self, exec: &Exec) -> Option<f64> {
+        match self.pairwise_sphere_kernel() {
+            Some(Kernel::CuckerSmale { beta }) if exec.unit() == VectorUnit::Avx512 && exec.split().is_none() => {
+                Some(beta)
+            }
+            _ => None,
         }
     }
 
@@ -350,9 +374,11 @@ impl Model {
         for start in (0..q.len()).step_by(PAIR_BLOCK) {
             let b = all.range(start..(start + PAIR_BLOCK).min(q.len()));
             let n = b.len();
-            if kernel == (Kernel::CuckerSmale { beta: 0.5 }) && tile::fuses_half(unit) {
+            // The power's long chains of dependent operations run better in loops of their own
+            // (fused, β = 0.3 took 1.6× the time): only the square root is fused.
+            if kernel == (Kernel::CuckerSmale { beta: 0.5 }) && tile::fuses_weights(unit) {
                 let own = tile::Own { shift: tile.start.wrapping_sub(start), lanes };
-                tile::add_block_half(unit, sigma, [b.x, b.y, b.z], own, &[qx, qy, qz], &mut sums);
+                tile::add_block_cucker_smale(unit, sigma, 0.5, [b.x, b.y, b.z], own, &[qx, qy, qz], &mut sums);
                 continue;
             }
             let w = &mut w[..n * TILE];
@@ -372,7 +398,7 @@ impl Model {
                             *x = sigma / x.sqrt();
                         }
                     } else {
-                        det_math::pow_each(w, beta);
+                        det_math::pow_each_on(unit, w, beta);
                         for x in w.iter_mut() {
                             *x = sigma / *x;
                         }
@@ -392,12 +418,7 @@ impl Model {
             }
             tile::add_block(unit, w, [b.x, b.y, b.z], &[qx, qy, qz], &mut sums);
         }
-        let [wx, wy, wz, projection] = sums;
-        std::array::from_fn(|t| {
-            let qi = Vec3::new(qx[t], qy[t], qz[t]);
-            let qq = dot(&qi, &qi);
-            (Vec3::new(wx[t], wy[t], wz[t]) * qq - qi * projection[t]) * self.inv_n
-        })
+        std::array::from_fn(|t| cooperation_of(self, Vec3::new(qx[t], qy[t], qz[t]), sums.map(|s| s[t])))
     }
 
     /// `(1/N) Σ_j σ_ij (q_j - q_i)`.

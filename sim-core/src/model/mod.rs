@@ -4,9 +4,11 @@
 //! which summation order, is the crate-private `integration`'s; the model knows nothing of it.
 
 mod agents;
+mod pairs;
 mod tile;
 
 pub(crate) use agents::{BlockOut, LocalAgent, LocalLoop, Small, Stage};
+pub(crate) use pairs::PairSums;
 
 use crate::det_math;
 use crate::Vec3;

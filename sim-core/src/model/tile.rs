@@ -3,10 +3,11 @@
 //! tile's agents side by side in one 512-bit vector (two 256-bit ones), every lane's sums in
 //! index order, with the operations of the scalar form one by one (no FMA), so the same bits on
 //! every unit. LLVM does not find this vectorisation itself: from the scalar form it kept the
-//! sums in scalar registers and on the stack (6.5 cycles a pair at N = 10³). At β = ½ the
-//! weights are computed in the same loop ([`add_block_half`]), so that the divider, which bounds
-//! it, works beside the sums.
+//! sums in scalar registers and on the stack (6.5 cycles a pair at N = 10³). The Cucker–Smale
+//! weights are computed in the same loop ([`add_block_cucker_smale`]), so that the divider and
+//! the power, which bound it, work beside the sums.
 
+use crate::det_math;
 use crate::simd::{CheckedUnit, VectorUnit};
 
 /// Agents whose pairwise sums are taken side by side.
@@ -53,21 +54,24 @@ impl Own {
     }
 }
 
-/// Whether [`add_block_half`] is the faster way on `unit`: on the baseline unit, whose loop is
-/// scalar, the weights' own loop runs two lanes a vector and wins (whole runs, N = 10³: fused
-/// 1.14× the time of the build before the tile, split 0.96×).
-pub(crate) fn fuses_half(unit: CheckedUnit) -> bool {
+/// Whether [`add_block_cucker_smale`] is the faster way on `unit`: on the baseline unit, whose
+/// loop is scalar, the weights' own loops run two lanes a vector and win (whole runs, N = 10³,
+/// β = ½: fused 1.14× the time of the build before the tile, split 0.96×).
+pub(crate) fn fuses_weights(unit: CheckedUnit) -> bool {
     matches!(unit.unit(), VectorUnit::Avx2 | VectorUnit::Avx512)
 }
 
-/// [`add_block`] with the Cucker–Smale weights at β = ½ computed in the same loop,
-/// `w = σ / sqrt(1 + ((dx·dx + dy·dy) + dz·dz))` of `d = q_i - q_j`, and 0 for an agent's own
-/// ([`Own`]): one loop, so that the square roots and divisions, which bound it, run
-/// beside the sums (in loops of their own they took half the time, the divider idle in the other).
+/// [`add_block`] with the Cucker–Smale weights computed in the same loop,
+/// `w = σ / pow(1 + ((dx·dx + dy·dy) + dz·dz), β)` of `d = q_i - q_j` ([`det_math::pow`]'s bits:
+/// a square root at β = ½), and 0 for an agent's own ([`Own`]): one loop, so that the powers
+/// and divisions, which bound it, run beside the sums (at β = ½, in loops of their own, they
+/// took half the time, the divider idle in the other).
 #[inline(always)]
-pub(crate) fn add_block_half(
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn add_block_cucker_smale(
     unit: CheckedUnit,
     sigma: f64,
+    beta: f64,
     [x, y, z]: [&[f64]; 3],
     own: Own,
     q: &TilePositions,
@@ -78,23 +82,31 @@ pub(crate) fn add_block_half(
     match unit.unit() {
         // SAFETY: as in `add_block`.
         #[cfg(target_arch = "x86_64")]
-        VectorUnit::Avx512 => unsafe { x86::add_block_half_avx512(sigma, [x, y, z], own, q, sums) },
+        VectorUnit::Avx512 => unsafe { x86::add_block_cucker_smale_avx512(sigma, beta, [x, y, z], own, q, sums) },
         #[cfg(target_arch = "x86_64")]
-        VectorUnit::Avx2 => unsafe { x86::add_block_half_avx2(sigma, [x, y, z], own, q, sums) },
-        _ => add_block_half_scalar(sigma, [x, y, z], own, q, sums),
+        VectorUnit::Avx2 => unsafe { x86::add_block_cucker_smale_avx2(sigma, beta, [x, y, z], own, q, sums) },
+        _ => add_block_cucker_smale_scalar(sigma, beta, [x, y, z], own, q, sums),
     }
 }
 
-/// [`add_block_half`] lane by lane.
+/// [`add_block_cucker_smale`] lane by lane.
 #[inline(always)]
-fn add_block_half_scalar(sigma: f64, [x, y, z]: [&[f64]; 3], own: Own, q: &TilePositions, sums: &mut TileSums) {
+fn add_block_cucker_smale_scalar(
+    sigma: f64,
+    beta: f64,
+    [x, y, z]: [&[f64]; 3],
+    own: Own,
+    q: &TilePositions,
+    sums: &mut TileSums,
+) {
     let [qx, qy, qz] = q;
     for k in 0..x.len() {
         let (xk, yk, zk) = (x[k], y[k], z[k]);
         let own = own.lane(k);
         for t in 0..TILE {
             let (dx, dy, dz) = (qx[t] - xk, qy[t] - yk, qz[t] - zk);
-            let wk = if own == Some(t) { 0.0 } else { sigma / (1.0 + (dx * dx + dy * dy + dz * dz)).sqrt() };
+            let wk =
+                if own == Some(t) { 0.0 } else { sigma / det_math::pow(1.0 + (dx * dx + dy * dy + dz * dz), beta) };
             add_pair(sums, q, t, [xk, yk, zk], wk);
         }
     }
@@ -121,9 +133,81 @@ fn add_block_scalar(w: &[f64], [x, y, z]: [&[f64]; 3], q: &TilePositions, sums: 
     }
 }
 
+/// Adds the pairs of two tiles `a` and `b` (agents `a < b` in index order, `la` and `lb` of
+/// their lanes real) to both tiles' sums, each pair's Cucker–Smale weight computed once: `sa`
+/// (lane `t`, agent `a_t`) gets `b_0, …, b_{lb-1}` in order, `sb` gets `a_0, …, a_{la-1}`, with
+/// the weight and the expressions of [`add_block_cucker_smale`] (`|q_a - q_b|² = |q_b - q_a|²`
+/// bit for bit), so the bits of computing every agent's sums on its own. Lanes beyond `la`
+/// (`lb`) get meaningless sums.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn add_tile_pair(
+    unit: CheckedUnit,
+    sigma: f64,
+    beta: f64,
+    [a, b]: [&TilePositions; 2],
+    [la, lb]: [usize; 2],
+    sa: &mut TileSums,
+    sb: &mut TileSums,
+) {
+    assert!(la <= TILE && lb <= TILE, "lanes of a tile");
+    match unit.unit() {
+        // SAFETY: a `CheckedUnit` is built only by `CheckedUnit::new`, which found the unit on
+        // this CPU.
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx512 => unsafe { x86::add_tile_pair_avx512(sigma, beta, [a, b], [la, lb], sa, sb) },
+        _ => add_tile_pair_scalar(sigma, beta, [a, b], [la, lb], sa, sb),
+    }
+}
+
+/// The pairs within one tile (`la` lanes real) added to its sums: lane `t` gets every other
+/// agent of the tile in order, as [`add_tile_pair`] does for two.
+#[inline(always)]
+pub(crate) fn add_tile_self(unit: CheckedUnit, sigma: f64, beta: f64, a: &TilePositions, la: usize, sa: &mut TileSums) {
+    assert!(la <= TILE, "lanes of a tile");
+    let [x, y, z] = a;
+    let own = Own { shift: 0, lanes: la };
+    add_block_cucker_smale(unit, sigma, beta, [&x[..la], &y[..la], &z[..la]], own, a, sa);
+}
+
+/// The weights of two tiles, `w[k][t]` for agents `b_k` and `a_t`.
+#[inline(always)]
+fn tile_weights_scalar(sigma: f64, beta: f64, [a, b]: [&TilePositions; 2]) -> [[f64; TILE]; TILE] {
+    std::array::from_fn(|k| {
+        std::array::from_fn(|t| {
+            let (dx, dy, dz) = (a[0][t] - b[0][k], a[1][t] - b[1][k], a[2][t] - b[2][k]);
+            sigma / det_math::pow(1.0 + (dx * dx + dy * dy + dz * dz), beta)
+        })
+    })
+}
+
+/// [`add_tile_pair`] lane by lane.
+#[inline(always)]
+fn add_tile_pair_scalar(
+    sigma: f64,
+    beta: f64,
+    [a, b]: [&TilePositions; 2],
+    [la, lb]: [usize; 2],
+    sa: &mut TileSums,
+    sb: &mut TileSums,
+) {
+    let w = tile_weights_scalar(sigma, beta, [a, b]);
+    for (k, row) in w.iter().enumerate().take(lb) {
+        for (t, &wk) in row.iter().enumerate() {
+            add_pair(sa, a, t, [b[0][k], b[1][k], b[2][k]], wk);
+        }
+    }
+    for t in 0..la {
+        for (k, row) in w.iter().enumerate() {
+            add_pair(sb, b, k, [a[0][t], a[1][t], a[2][t]], row[t]);
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{Own, TilePositions, TileSums, TILE};
+    use crate::det_math::vector::{pow_avx2, pow_avx512, pow_each_avx512};
     use std::arch::x86_64::*;
 
     /// [`super::add_pair`] for the lanes of one 512-bit vector.
@@ -171,14 +255,15 @@ mod x86 {
         }
     }
 
-    /// [`super::add_block_half`] on one 512-bit vector of lanes.
+    /// [`super::add_block_cucker_smale`] on one 512-bit vector of lanes.
     ///
     /// # Safety
     ///
-    /// The CPU has AVX-512 F; `y`, `z` are as long as `x`.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn add_block_half_avx512(
+    /// The CPU has AVX-512 F and DQ; `y`, `z` are as long as `x`.
+    #[target_feature(enable = "avx512f,avx512dq")]
+    pub(super) unsafe fn add_block_cucker_smale_avx512(
         sigma: f64,
+        beta: f64,
         [x, y, z]: [&[f64]; 3],
         own: Own,
         q: &TilePositions,
@@ -194,7 +279,7 @@ mod x86 {
                 let (dx, dy, dz) = (_mm512_sub_pd(qx, xk), _mm512_sub_pd(qy, yk), _mm512_sub_pd(qz, zk));
                 let dd =
                     _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz));
-                let mut wk = _mm512_div_pd(s8, _mm512_sqrt_pd(_mm512_add_pd(one, dd)));
+                let mut wk = _mm512_div_pd(s8, pow_avx512(_mm512_add_pd(one, dd), beta));
                 if let Some(t) = own.lane(k) {
                     wk = _mm512_mask_mov_pd(wk, 1 << t, _mm512_setzero_pd());
                 }
@@ -206,14 +291,15 @@ mod x86 {
         }
     }
 
-    /// [`super::add_block_half`] on two 256-bit vectors of lanes.
+    /// [`super::add_block_cucker_smale`] on two 256-bit vectors of lanes.
     ///
     /// # Safety
     ///
     /// The CPU has AVX2; `y`, `z` are as long as `x`.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn add_block_half_avx2(
+    pub(super) unsafe fn add_block_cucker_smale_avx2(
         sigma: f64,
+        beta: f64,
         [x, y, z]: [&[f64]; 3],
         own: Own,
         q: &TilePositions,
@@ -232,7 +318,7 @@ mod x86 {
                         _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
                         _mm256_mul_pd(dz, dz),
                     );
-                    let mut wk = _mm256_div_pd(s4, _mm256_sqrt_pd(_mm256_add_pd(one, dd)));
+                    let mut wk = _mm256_div_pd(s4, pow_avx2(_mm256_add_pd(one, dd), beta));
                     if let Some(t) = own.lane(k) {
                         if (half..half + TILE / 2).contains(&t) {
                             // The lane's mask: all ones in lane t - half.
@@ -250,6 +336,104 @@ mod x86 {
                 }
             }
         }
+    }
+
+    /// [`super::add_tile_pair`] on 512-bit vectors: the 8 × 8 weights once (the powers of all
+    /// of them in [`pow_each_avx512`]'s two loops), `a`'s sums with them, then `b`'s with their
+    /// transpose.
+    ///
+    /// # Safety
+    ///
+    /// The CPU has AVX-512 F and DQ; `la, lb ≤ TILE`.
+    #[target_feature(enable = "avx512f,avx512dq")]
+    pub(super) unsafe fn add_tile_pair_avx512(
+        sigma: f64,
+        beta: f64,
+        [a, b]: [&TilePositions; 2],
+        [la, lb]: [usize; 2],
+        sa: &mut TileSums,
+        sb: &mut TileSums,
+    ) {
+        // SAFETY: every pointer is to TILE doubles (a row of positions or sums, a row of `w`),
+        // and the CPU has the feature (the caller's contract).
+        unsafe {
+            let qa = a.map(|l| _mm512_loadu_pd(l.as_ptr()));
+            let qb = b.map(|l| _mm512_loadu_pd(l.as_ptr()));
+            let mut w = [[0.0; TILE]; TILE];
+            for (k, row) in w.iter_mut().enumerate() {
+                let [dx, dy, dz] = [0, 1, 2].map(|c| _mm512_sub_pd(qa[c], _mm512_set1_pd(b[c][k])));
+                let dd =
+                    _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz));
+                _mm512_storeu_pd(row.as_mut_ptr(), _mm512_add_pd(_mm512_set1_pd(1.0), dd));
+            }
+            if beta == 0.5 {
+                for row in w.iter_mut() {
+                    _mm512_storeu_pd(row.as_mut_ptr(), _mm512_sqrt_pd(_mm512_loadu_pd(row.as_ptr())));
+                }
+            } else {
+                pow_each_avx512(w.as_flattened_mut(), beta);
+            }
+            let s8 = _mm512_set1_pd(sigma);
+            let w = w.map(|row| _mm512_div_pd(s8, _mm512_loadu_pd(row.as_ptr())));
+            let mut s = sa.map(|l| _mm512_loadu_pd(l.as_ptr()));
+            for (k, &wk) in w.iter().enumerate().take(lb) {
+                let qk = [0, 1, 2].map(|c| _mm512_set1_pd(b[c][k]));
+                add_pair_avx512(&mut s, qa, qk, wk);
+            }
+            for (l, v) in sa.iter_mut().zip(s) {
+                _mm512_storeu_pd(l.as_mut_ptr(), v);
+            }
+            let v = transpose_avx512(w);
+            let mut s = sb.map(|l| _mm512_loadu_pd(l.as_ptr()));
+            for (t, &vt) in v.iter().enumerate().take(la) {
+                let qt = [0, 1, 2].map(|c| _mm512_set1_pd(a[c][t]));
+                add_pair_avx512(&mut s, qb, qt, vt);
+            }
+            for (l, v) in sb.iter_mut().zip(s) {
+                _mm512_storeu_pd(l.as_mut_ptr(), v);
+            }
+        }
+    }
+
+    /// The transpose of 8 × 8 doubles, rows in vectors: 2 × 2 blocks (unpack), then 4 × 4 of
+    /// pairs, then the halves.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn transpose_avx512(r: [__m512d; 8]) -> [__m512d; 8] {
+        let lo = |i: usize| _mm512_unpacklo_pd(r[i], r[i + 1]);
+        let hi = |i: usize| _mm512_unpackhi_pd(r[i], r[i + 1]);
+        // t[2i] = [r_{2i,0} r_{2i+1,0} r_{2i,2} r_{2i+1,2} …], t[2i+1] the odd columns.
+        let t = [lo(0), hi(0), lo(2), hi(2), lo(4), hi(4), lo(6), hi(6)];
+        let pick = |x, idx: [i64; 8], y| {
+            _mm512_permutex2var_pd(
+                x,
+                _mm512_set_epi64(idx[7], idx[6], idx[5], idx[4], idx[3], idx[2], idx[1], idx[0]),
+                y,
+            )
+        };
+        let (even, odd) = ([0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]);
+        // u[..]: rows 0–3 (then 4–7) of columns (0, 4), (2, 6), (1, 5), (3, 7).
+        let u = [
+            pick(t[0], even, t[2]),
+            pick(t[0], odd, t[2]),
+            pick(t[1], even, t[3]),
+            pick(t[1], odd, t[3]),
+            pick(t[4], even, t[6]),
+            pick(t[4], odd, t[6]),
+            pick(t[5], even, t[7]),
+            pick(t[5], odd, t[7]),
+        ];
+        let (first, second) = ([0, 1, 2, 3, 8, 9, 10, 11], [4, 5, 6, 7, 12, 13, 14, 15]);
+        [
+            pick(u[0], first, u[4]),
+            pick(u[2], first, u[6]),
+            pick(u[1], first, u[5]),
+            pick(u[3], first, u[7]),
+            pick(u[0], second, u[4]),
+            pick(u[2], second, u[6]),
+            pick(u[1], second, u[5]),
+            pick(u[3], second, u[7]),
+        ]
     }
 
     /// [`super::add_block`] on two 256-bit vectors of lanes.
@@ -312,13 +496,43 @@ mod tests {
     }
 
     proptest! {
-        /// The same of the fused weights at β = ½, an agent's own lane anywhere or nowhere.
+        /// Two tiles' pairs, each weight computed once, give both tiles' real lanes the bits of
+        /// adding the other tile as a block of agents, lane by lane, on every unit.
+        #[test]
+        fn a_tile_pair_gives_each_tile_the_bits_of_its_own_sums(
+            la in 0usize..=TILE,
+            lb in 0usize..=TILE,
+            sigma in 0.1f64..10.0,
+            beta in prop_oneof![Just(0.5), Just(0.3), 0.0f64..3.0],
+            data in proptest::collection::vec(finite(), 14 * TILE),
+        ) {
+            let tile = |o: usize| -> TilePositions { std::array::from_fn(|c| std::array::from_fn(|t| data[o + c * TILE + t])) };
+            let sums = |o: usize| -> TileSums { std::array::from_fn(|c| std::array::from_fn(|t| data[o + c * TILE + t])) };
+            let (a, b, start_a, start_b) = (tile(0), tile(3 * TILE), sums(6 * TILE), sums(10 * TILE));
+            let no_own = Own { shift: 0, lanes: 0 };
+            let (mut want_a, mut want_b) = (start_a, start_b);
+            add_block_cucker_smale_scalar(sigma, beta, [&b[0][..lb], &b[1][..lb], &b[2][..lb]], no_own, &a, &mut want_a);
+            add_block_cucker_smale_scalar(sigma, beta, [&a[0][..la], &a[1][..la], &a[2][..la]], no_own, &b, &mut want_b);
+            let real = |s: &TileSums, l: usize| s.map(|c| c[..l].iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+            for unit in VectorUnit::ALL.into_iter().filter(|u| u.is_available()) {
+                let (mut sa, mut sb) = (start_a, start_b);
+                add_tile_pair(CheckedUnit::new(unit).unwrap(), sigma, beta, [&a, &b], [la, lb], &mut sa, &mut sb);
+                prop_assert_eq!(real(&sa, la), real(&want_a, la), "{:?}: a", unit);
+                prop_assert_eq!(real(&sb, lb), real(&want_b, lb), "{:?}: b", unit);
+            }
+        }
+    }
+
+    proptest! {
+        /// The same of the fused weights (β = ½, the square root, or any other β, the power),
+        /// an agent's own lane anywhere or nowhere.
         #[test]
         fn every_unit_adds_a_block_with_its_weights_with_the_scalar_bits(
             n in 0usize..70,
             shift in 0usize..80,
             lanes in 0usize..=TILE,
             sigma in 0.1f64..10.0,
+            beta in prop_oneof![Just(0.5), Just(0.3), 0.0f64..3.0],
             data in proptest::collection::vec(finite(), 70 * 3 + 7 * TILE),
         ) {
             let (x, rest) = data.split_at(n);
@@ -329,10 +543,11 @@ mod tests {
             // `shift` past 70 puts the tile beyond the block; wrapped, before it.
             let own = Own { shift: shift.wrapping_sub(8), lanes };
             let mut scalar = start;
-            add_block_half_scalar(sigma, [x, y, z], own, &q, &mut scalar);
+            add_block_cucker_smale_scalar(sigma, beta, [x, y, z], own, &q, &mut scalar);
             for unit in VectorUnit::ALL.into_iter().filter(|u| u.is_available()) {
                 let mut sums = start;
-                add_block_half(CheckedUnit::new(unit).unwrap(), sigma, [x, y, z], own, &q, &mut sums);
+                let unit = CheckedUnit::new(unit).unwrap();
+                add_block_cucker_smale(unit, sigma, beta, [x, y, z], own, &q, &mut sums);
                 let bits = |s: &TileSums| s.map(|l| l.map(f64::to_bits));
                 prop_assert_eq!(bits(&sums), bits(&scalar), "{:?}, n = {}", unit, n);
             }

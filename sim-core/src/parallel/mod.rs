@@ -130,6 +130,12 @@ impl Exec {
         }
     }
 
+    /// `task(i)` for every `i < tasks`, on the team when there is one (tasks that share data
+    /// must keep to their own parts of it: the caller's proof).
+    pub(crate) fn run_tasks(&self, tasks: usize, task: impl Fn(usize) + Sync) {
+        self.run(tasks, task);
+    }
+
     /// Calls `f(c, chunk c of parts)` for every chunk of `size` agents and stores its result in
     /// `out[c]` (`out.len()` = [`n_chunks`]`(parts.len(), size)`).
     pub(crate) fn map_chunks<P, T, F>(&self, size: usize, parts: P, out: &mut [T], f: F)
