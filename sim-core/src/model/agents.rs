@@ -11,7 +11,7 @@ use super::{ControlLaw, Cooperation, Geometry, Kernel, Model};
 use crate::det_math;
 use crate::geometry::{cross, dot, rotate_p, rotate_rodrigues};
 use crate::parallel::Exec;
-use crate::simd::{multiversion, CheckedUnit, VectorUnit};
+use crate::simd::{multiversion, CheckedUnit};
 use crate::state::{Body, State};
 use crate::vectors::{Slices, Vectors};
 use crate::Vec3;
@@ -241,11 +241,14 @@ impl Model {
     }
 
     /// The β of a Cucker–Smale kernel on the sphere whose sums [`PairSums::compute`] takes for
-    /// all agents at once on `exec`: on AVX-512 (its tile pairs are written for it), and not
-    /// in a run split across processes (each of which computes only its own agents).
+    /// all agents at once on `exec`: on the units whose tile pairs are written for them
+    /// ([`tile::pairs_at_once`]), and not in a run split across processes (each of which
+    /// computes only its own agents).
     pub(crate) fn pairs_at_once(&self, exec: &Exec) -> Option<f64> {
         match self.pairwise_sphere_kernel() {
-            Some(Kernel::CuckerSmale { beta }) if exec.unit() == VectorUnit::Avx512 && exec.split().is_none() => {
+            Some(Kernel::CuckerSmale { beta })
+                if tile::pairs_at_once(exec.checked_unit(), beta) && exec.split().is_none() =>
+            {
                 Some(beta)
             }
             _ => None,

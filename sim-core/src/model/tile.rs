@@ -133,6 +133,19 @@ fn add_block_scalar(w: &[f64], [x, y, z]: [&[f64]; 3], q: &TilePositions, sums: 
     }
 }
 
+/// Whether [`add_tile_pair`] is the faster way at `beta` on `unit`, measured in whole runs
+/// (N = 10³, 1 thread, against the tiles of [`add_block`], `farm-bench`): on AVX-512 at β = ½ and 0.3
+/// (0.72× and 0.44× the time), on AVX2 at β = 0.3 (0.60×) but not at β = ½ (1.41×: the
+/// fused square roots of [`add_block_cucker_smale`] win there); its scalar form would lose to
+/// the baseline unit's vectorised loops of the weights.
+pub(crate) fn pairs_at_once(unit: CheckedUnit, beta: f64) -> bool {
+    match unit.unit() {
+        VectorUnit::Avx512 => true,
+        VectorUnit::Avx2 => beta != 0.5,
+        _ => false,
+    }
+}
+
 /// Adds the pairs of two tiles `a` and `b` (agents `a < b` in index order, `la` and `lb` of
 /// their lanes real) to both tiles' sums, each pair's Cucker–Smale weight computed once: `sa`
 /// (lane `t`, agent `a_t`) gets `b_0, …, b_{lb-1}` in order, `sb` gets `a_0, …, a_{la-1}`, with
@@ -156,6 +169,8 @@ pub(crate) fn add_tile_pair(
         // this CPU.
         #[cfg(target_arch = "x86_64")]
         VectorUnit::Avx512 => unsafe { x86::add_tile_pair_avx512(sigma, beta, [a, b], [la, lb], sa, sb) },
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx2 => unsafe { x86::add_tile_pair_avx2(sigma, beta, [a, b], [la, lb], sa, sb) },
         _ => add_tile_pair_scalar(sigma, beta, [a, b], [la, lb], sa, sb),
     }
 }
@@ -207,7 +222,7 @@ fn add_tile_pair_scalar(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{Own, TilePositions, TileSums, TILE};
-    use crate::det_math::vector::{pow_avx2, pow_avx512, pow_each_avx512};
+    use crate::det_math::vector::{pow_avx2, pow_avx512, pow_each_avx2, pow_each_avx512};
     use std::arch::x86_64::*;
 
     /// [`super::add_pair`] for the lanes of one 512-bit vector.
@@ -433,6 +448,95 @@ mod x86 {
             pick(u[2], second, u[6]),
             pick(u[1], second, u[5]),
             pick(u[3], second, u[7]),
+        ]
+    }
+
+    /// [`add_tile_pair_avx512`] on two 256-bit vectors of lanes a row.
+    ///
+    /// # Safety
+    ///
+    /// The CPU has AVX2; `la, lb ≤ TILE`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn add_tile_pair_avx2(
+        sigma: f64,
+        beta: f64,
+        [a, b]: [&TilePositions; 2],
+        [la, lb]: [usize; 2],
+        sa: &mut TileSums,
+        sb: &mut TileSums,
+    ) {
+        const H: usize = TILE / 2;
+        // SAFETY: every pointer is to H doubles inside a row of TILE (positions, sums, `w`),
+        // and the CPU has the feature (the caller's contract).
+        unsafe {
+            let half = |l: &[f64; TILE], h: usize| _mm256_loadu_pd(l.as_ptr().add(h * H));
+            let qa = [0, 1].map(|h| a.map(|l| half(&l, h)));
+            let qb = [0, 1].map(|h| b.map(|l| half(&l, h)));
+            let mut w = [[0.0; TILE]; TILE];
+            for (k, row) in w.iter_mut().enumerate() {
+                for (h, qa) in qa.iter().enumerate() {
+                    let [dx, dy, dz] = [0, 1, 2].map(|c| _mm256_sub_pd(qa[c], _mm256_set1_pd(b[c][k])));
+                    let dd = _mm256_add_pd(
+                        _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                        _mm256_mul_pd(dz, dz),
+                    );
+                    _mm256_storeu_pd(row.as_mut_ptr().add(h * H), _mm256_add_pd(_mm256_set1_pd(1.0), dd));
+                }
+            }
+            if beta == 0.5 {
+                for x in w.as_flattened_mut().chunks_exact_mut(H) {
+                    _mm256_storeu_pd(x.as_mut_ptr(), _mm256_sqrt_pd(_mm256_loadu_pd(x.as_ptr())));
+                }
+            } else {
+                pow_each_avx2(w.as_flattened_mut(), beta);
+            }
+            let s4 = _mm256_set1_pd(sigma);
+            // w[k][h]: agent b_k's weights with a's lanes h·H ..
+            let w = w.map(|row| [0, 1].map(|h| _mm256_div_pd(s4, half(&row, h))));
+            for (h, qa) in qa.iter().enumerate() {
+                let mut s = sa.map(|l| half(&l, h));
+                for (k, wk) in w.iter().enumerate().take(lb) {
+                    let qk = [0, 1, 2].map(|c| _mm256_set1_pd(b[c][k]));
+                    add_pair_avx2(&mut s, *qa, qk, wk[h]);
+                }
+                for (l, v) in sa.iter_mut().zip(s) {
+                    _mm256_storeu_pd(l.as_mut_ptr().add(h * H), v);
+                }
+            }
+            // v[t][h]: agent a_t's weights with b's lanes h·H .., by 4 × 4 transposes.
+            let mut v = [[_mm256_setzero_pd(); 2]; TILE];
+            for kh in 0..2 {
+                for th in 0..2 {
+                    let c = transpose_avx2([0, 1, 2, 3].map(|r| w[kh * H + r][th]));
+                    for (r, c) in c.into_iter().enumerate() {
+                        v[th * H + r][kh] = c;
+                    }
+                }
+            }
+            for (h, qb) in qb.iter().enumerate() {
+                let mut s = sb.map(|l| half(&l, h));
+                for (t, vt) in v.iter().enumerate().take(la) {
+                    let qt = [0, 1, 2].map(|c| _mm256_set1_pd(a[c][t]));
+                    add_pair_avx2(&mut s, *qb, qt, vt[h]);
+                }
+                for (l, v) in sb.iter_mut().zip(s) {
+                    _mm256_storeu_pd(l.as_mut_ptr().add(h * H), v);
+                }
+            }
+        }
+    }
+
+    /// The transpose of 4 × 4 doubles, rows in vectors.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn transpose_avx2([r0, r1, r2, r3]: [__m256d; 4]) -> [__m256d; 4] {
+        let (t0, t1) = (_mm256_unpacklo_pd(r0, r1), _mm256_unpackhi_pd(r0, r1));
+        let (t2, t3) = (_mm256_unpacklo_pd(r2, r3), _mm256_unpackhi_pd(r2, r3));
+        [
+            _mm256_permute2f128_pd::<0x20>(t0, t2),
+            _mm256_permute2f128_pd::<0x20>(t1, t3),
+            _mm256_permute2f128_pd::<0x31>(t0, t2),
+            _mm256_permute2f128_pd::<0x31>(t1, t3),
         ]
     }
 
