@@ -284,6 +284,34 @@ mod x86 {
         q: &TilePositions,
         sums: &mut TileSums,
     ) {
+        // Two loops, so that the square root's holds none of the power's code (which cost it
+        // spills: 1.34× the instructions on AVX2).
+        // SAFETY: the caller's contract.
+        unsafe {
+            if beta == 0.5 {
+                cucker_smale_avx512::<true>(sigma, beta, [x, y, z], own, q, sums)
+            } else {
+                cucker_smale_avx512::<false>(sigma, beta, [x, y, z], own, q, sums)
+            }
+        }
+    }
+
+    /// [`add_block_cucker_smale_avx512`] with the square root (`HALF`) or the power.
+    ///
+    /// # Safety
+    ///
+    /// As [`add_block_cucker_smale_avx512`]'s.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    unsafe fn cucker_smale_avx512<const HALF: bool>(
+        sigma: f64,
+        beta: f64,
+        [x, y, z]: [&[f64]; 3],
+        own: Own,
+        q: &TilePositions,
+        sums: &mut TileSums,
+    ) {
+        let power = |x| if HALF { _mm512_sqrt_pd(x) } else { pow_avx512(x, beta) };
         // SAFETY: as in `add_block_avx512`.
         unsafe {
             let [qx, qy, qz] = q.map(|l| _mm512_loadu_pd(l.as_ptr()));
@@ -294,7 +322,7 @@ mod x86 {
                 let (dx, dy, dz) = (_mm512_sub_pd(qx, xk), _mm512_sub_pd(qy, yk), _mm512_sub_pd(qz, zk));
                 let dd =
                     _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)), _mm512_mul_pd(dz, dz));
-                let mut wk = _mm512_div_pd(s8, pow_avx512(_mm512_add_pd(one, dd), beta));
+                let mut wk = _mm512_div_pd(s8, power(_mm512_add_pd(one, dd)));
                 if let Some(t) = own.lane(k) {
                     wk = _mm512_mask_mov_pd(wk, 1 << t, _mm512_setzero_pd());
                 }
@@ -320,6 +348,34 @@ mod x86 {
         q: &TilePositions,
         sums: &mut TileSums,
     ) {
+        // Two loops, so that the square root's holds none of the power's code (which cost it
+        // spills: 1.34× the instructions on AVX2).
+        // SAFETY: the caller's contract.
+        unsafe {
+            if beta == 0.5 {
+                cucker_smale_avx2::<true>(sigma, beta, [x, y, z], own, q, sums)
+            } else {
+                cucker_smale_avx2::<false>(sigma, beta, [x, y, z], own, q, sums)
+            }
+        }
+    }
+
+    /// [`add_block_cucker_smale_avx2`] with the square root (`HALF`) or the power.
+    ///
+    /// # Safety
+    ///
+    /// As [`add_block_cucker_smale_avx2`]'s.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn cucker_smale_avx2<const HALF: bool>(
+        sigma: f64,
+        beta: f64,
+        [x, y, z]: [&[f64]; 3],
+        own: Own,
+        q: &TilePositions,
+        sums: &mut TileSums,
+    ) {
+        let power = |x| if HALF { _mm256_sqrt_pd(x) } else { pow_avx2(x, beta) };
         // SAFETY: as in `add_block_avx2`.
         unsafe {
             let (one, s4, zero) = (_mm256_set1_pd(1.0), _mm256_set1_pd(sigma), _mm256_setzero_pd());
@@ -333,7 +389,7 @@ mod x86 {
                         _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
                         _mm256_mul_pd(dz, dz),
                     );
-                    let mut wk = _mm256_div_pd(s4, pow_avx2(_mm256_add_pd(one, dd), beta));
+                    let mut wk = _mm256_div_pd(s4, power(_mm256_add_pd(one, dd)));
                     if let Some(t) = own.lane(k) {
                         if (half..half + TILE / 2).contains(&t) {
                             // The lane's mask: all ones in lane t - half.
