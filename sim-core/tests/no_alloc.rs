@@ -27,6 +27,7 @@ fn stepping_allocates_nothing_on_any_path() {
     for overrides in [
         vec![],
         vec!["kernel=cucker-smale", "beta=0.5"],
+        vec!["kernel=cucker-smale", "beta=0.3"],
         vec!["psi=1.0", "k0=10.0", "projection=true"],
         vec!["model=flat", "law=target", "psi=1.0"],
         vec!["target_law=external"],
@@ -50,9 +51,17 @@ fn stepping_allocates_nothing_on_any_path() {
     world.step_n(100);
     let after = ALLOCATIONS.load(Ordering::SeqCst);
     assert_eq!(after, before, "streaming: {} allocations in 100 steps", after - before);
-    // The parallel path: several chunks on a team of threads, plus the state hash.
+    // The parallel path: several chunks on a team of threads, plus the state hash; and the
+    // pairwise sums at once, a team loop per anti-diagonal.
+    for overrides in [vec!["random.n=5000"], vec!["random.n=300", "kernel=cucker-smale", "beta=0.3"]] {
+        parallel_steps_allocate_nothing(&overrides);
+    }
+}
+
+fn parallel_steps_allocate_nothing(overrides: &[&str]) {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let text = sim_core::scenario::builtin("large-random").unwrap();
-    let sc = sim_core::Scenario::parse(text, &["random.n=5000".to_string()], None).unwrap();
+    let sc = sim_core::Scenario::parse(text, &o, None).unwrap();
     let sc = sc.with_execution(2, None, sim_core::Schedule::Auto).unwrap();
     let mut world = sc.world().unwrap();
     // Warm up through both of a worker's waits: spinning between steps, and asleep after a
@@ -76,5 +85,5 @@ fn stepping_allocates_nothing_on_any_path() {
     }
     let after = ALLOCATIONS.load(Ordering::SeqCst);
     // The team's jobs live on the caller's stack: the parallel path allocates nothing either.
-    assert_eq!(after, before, "threads = 2: {} allocations in 100 steps", after - before);
+    assert_eq!(after, before, "{overrides:?}, threads = 2: {} allocations in 100 steps", after - before);
 }

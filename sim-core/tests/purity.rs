@@ -22,6 +22,12 @@ fn source_files() -> Vec<std::path::PathBuf> {
 fn sim_core_source_uses_no_banned_operations() {
     let banned = [
         ("mul_add", "FMA changes rounding"),
+        // The intrinsics' fused multiply-adds (`_mm256_fmadd_pd`, …) and the feature itself.
+        ("fmadd", "FMA changes rounding"),
+        ("fmsub", "FMA changes rounding"),
+        ("fnmadd", "FMA changes rounding"),
+        ("fnmsub", "FMA changes rounding"),
+        ("\"fma\"", "FMA changes rounding"),
         ("Instant", "sim-core reads no clock"),
         ("SystemTime", "sim-core reads no clock"),
         ("HashMap", "iteration order breaks determinism"),

@@ -67,8 +67,9 @@ fn vector_units_do_not_change_a_bit() {
         vec!["random.n=300", "law=none", "k0=3.0"],
         vec!["random.n=300", "law=paper"],
         vec!["random.n=7", "k0=1.0"],
-        // Pairwise kernels: the tiles of 8 agents on AVX2, the pairs at once on AVX-512 (a short
-        // last tile, a short last super-tile), the square root and the power, with flocking.
+        // Pairwise kernels: the pairs at once (a short last tile, a short last super-tile) on
+        // AVX-512 at both β and on AVX2 at β = 0.3, the tiles of 8 agents on AVX2 at β = ½; the
+        // square root and the power, with flocking.
         vec!["random.n=300", "kernel=cucker-smale", "beta=0.3"],
         vec!["random.n=37", "kernel=cucker-smale", "beta=0.5", "psi=0.5"],
     ] {

@@ -315,8 +315,10 @@ pub(crate) struct PerAgent {
     pub(crate) pairs: PairSums,
 }
 
-/// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means and, for
-/// flocking on the sphere, the directions `q/|q|` (in `scratch`). The sum of the positions is
+/// What every agent of one stage needs: the target's motion, w_γ, w_γ', the means and, in
+/// `scratch`, for flocking on the sphere the directions `q/|q|` and for the Cucker–Smale kernel
+/// on the sphere its sums of every agent at once ([`Model::pairs_at_once`]; else they are
+/// marked stale). The sum of the positions is
 /// `positions` when the pass that wrote `y` took it ([`chunk_sum`] per chunk, combined by
 /// [`tree_sum`], as here), else it is summed here.
 pub(crate) fn prepare(

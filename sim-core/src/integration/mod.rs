@@ -157,12 +157,16 @@ impl Rk4 {
             (false, true) => (0, n),
             (false, false) => (n, 0),
         };
+        let mut scratch = Scratch::new(general + local, model.chunk());
+        if model.pairwise_sphere_kernel().is_some() {
+            scratch.pre.pairs.reserve(n);
+        }
         Some(Rk4 {
             inputs: [State::zeros_like(general), State::zeros_like(general)],
             acc_q: Vectors::zeros(general),
             acc_p: Vectors::zeros(general + local),
             velocities: [Vectors::zeros(local), Vectors::zeros(local), Vectors::zeros(local)],
-            scratch: Scratch::new(general + local, model.chunk()),
+            scratch,
             streaming: streaming.then(|| Partials::new(n, model.chunk())),
             hashes: ChunkHashes::default(),
             positions: None,

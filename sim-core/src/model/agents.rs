@@ -222,9 +222,9 @@ impl Model {
         mut out: impl FnMut(usize, Vec3, f64),
     ) {
         debug_assert!(stage.sphere);
-        if pairs.cooperation(self, 0).is_some() {
+        if pairs.is_fresh() {
             for i in range.clone() {
-                let cooperation = pairs.cooperation(self, i).unwrap_or_default();
+                let cooperation = pairs.cooperation(self, i);
                 let (a, e) = self.sphere_agent_with(i, y, &stage.f, directions, cooperation);
                 out(i - range.start, a, e);
             }
@@ -333,7 +333,7 @@ impl Model {
 
     /// `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, the j = i term being zero.
     #[inline(always)]
-    fn pairwise_sphere(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
+    pub(super) fn pairwise_sphere(&self, kernel: Kernel, i: usize, q: &Vectors) -> Vec3 {
         let qi = q.get(i);
         let qq = dot(&qi, &qi);
         let mut weighted = Vec3::zeros();

@@ -22,7 +22,8 @@ use crate::Vec3;
 const SUPER: usize = 4;
 
 /// The pairwise sums of every agent of one stage, by tile, if [`PairSums::compute`] computed
-/// them for it.
+/// them for it: `fresh` says so, and holds because a stage's `prepare` either computes them or
+/// [`PairSums::forget`]s them (they are not tied to the positions otherwise).
 #[derive(Debug, Clone, Default)]
 pub(crate) struct PairSums {
     positions: Vec<TilePositions>,
@@ -31,8 +32,16 @@ pub(crate) struct PairSums {
 }
 
 impl PairSums {
+    /// Room for `n` agents, so that [`PairSums::compute`] allocates nothing (called when the
+    /// integrator is built).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        let tiles = n.div_ceil(TILE);
+        self.positions.resize(tiles, [[0.0; TILE]; 3]);
+        self.sums.resize(tiles, [[0.0; TILE]; 4]);
+    }
+
     /// Computes the sums of the positions `q` with the Cucker–Smale weight `σ/(1 + r²)^β`.
-    /// Allocates only when `q` has more agents than ever before.
+    /// Allocates only for more agents than [`PairSums::reserve`] made room for.
     pub(crate) fn compute(&mut self, model: &Model, beta: f64, q: &Vectors, exec: &Exec) {
         let n = q.len();
         let tiles = n.div_ceil(TILE);
@@ -85,14 +94,17 @@ impl PairSums {
         self.fresh = false;
     }
 
-    /// Agent `i`'s cooperation term, `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, if the sums
-    /// are the stage's.
+    /// Whether the sums are the coming stage's.
+    pub(crate) fn is_fresh(&self) -> bool {
+        self.fresh
+    }
+
+    /// Agent `i`'s cooperation term, `(1/N) Σ_j σ_ij (|q_i|² q_j - <q_i,q_j> q_i)`, from the
+    /// sums (the stage's when [`PairSums::is_fresh`]).
     #[inline(always)]
-    pub(crate) fn cooperation(&self, model: &Model, i: usize) -> Option<Vec3> {
-        self.fresh.then(|| {
-            let (p, s, t) = (&self.positions[i / TILE], &self.sums[i / TILE], i % TILE);
-            cooperation_of(model, Vec3::new(p[0][t], p[1][t], p[2][t]), [s[0][t], s[1][t], s[2][t], s[3][t]])
-        })
+    pub(crate) fn cooperation(&self, model: &Model, i: usize) -> Vec3 {
+        let (p, s, t) = (&self.positions[i / TILE], &self.sums[i / TILE], i % TILE);
+        cooperation_of(model, Vec3::new(p[0][t], p[1][t], p[2][t]), [s[0][t], s[1][t], s[2][t], s[3][t]])
     }
 }
 
@@ -121,4 +133,55 @@ impl Shared {
 
 // SAFETY: the tasks that share it write disjoint tiles (see `PairSums::compute`).
 unsafe impl Sync for Shared {}
-unsafe impl Send for Shared {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::init::SplitMix64;
+    use crate::model::{ControlLaw, Cooperation, Geometry, Kernel, ModelSpec, TargetLaw};
+    use crate::simd::VectorUnit;
+
+    fn model(n: usize, beta: f64) -> Model {
+        Model::new(ModelSpec {
+            geometry: Geometry::Sphere,
+            n,
+            sigma: 1.3,
+            cooperation: Cooperation::Pairwise(Kernel::CuckerSmale { beta }),
+            c_q: 5.0,
+            c_p: 1.0,
+            psi: 0.0,
+            k0: 0.0,
+            law: ControlLaw::Exact,
+            target_law: TargetLaw::Periodic { a: 0.5 },
+        })
+        .unwrap()
+    }
+
+    /// Every agent's cooperation term from the pairs at once has the bits of the agent's own sum
+    /// over the others (`Model::pairwise_sphere`), on every unit and thread count: one
+    /// super-tile or many, a last tile or super-tile short or full, the square root and powers.
+    #[test]
+    fn the_pairs_at_once_give_every_agent_the_bits_of_its_own_sums() {
+        let mut rng = SplitMix64::new(25);
+        let execs: Vec<(Exec, usize)> = VectorUnit::available()
+            .flat_map(|u| [1, 2].map(|t| (Exec::with_threads(t).unwrap().with_unit(u).unwrap(), t)))
+            .collect();
+        for n in [1, 2, 7, 8, 9, 31, 32, 33, 63, 64, 65, 129, 257] {
+            // Off the unit sphere too (the integrator's stages are), so that no weight is special.
+            let q: Vectors = (0..n).map(|_| rng.on_sphere() * (0.9 + 0.2 * rng.next_f64())).collect();
+            for beta in [0.5, 0.3, 1.5, 0.0] {
+                let model = model(n, beta);
+                let kernel = Kernel::CuckerSmale { beta };
+                let want: Vec<[u64; 3]> =
+                    (0..n).map(|i| model.pairwise_sphere(kernel, i, &q).map(f64::to_bits).into()).collect();
+                for (exec, threads) in &execs {
+                    let mut pairs = PairSums::default();
+                    pairs.compute(&model, beta, &q, exec);
+                    let got: Vec<[u64; 3]> =
+                        (0..n).map(|i| pairs.cooperation(&model, i).map(f64::to_bits).into()).collect();
+                    assert_eq!(got, want, "N = {n}, β = {beta}, {:?}, {} threads", exec.unit(), threads);
+                }
+            }
+        }
+    }
+}

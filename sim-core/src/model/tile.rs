@@ -4,8 +4,10 @@
 //! index order, with the operations of the scalar form one by one (no FMA), so the same bits on
 //! every unit. LLVM does not find this vectorisation itself: from the scalar form it kept the
 //! sums in scalar registers and on the stack (6.5 cycles a pair at N = 10³). The Cucker–Smale
-//! weights are computed in the same loop ([`add_block_cucker_smale`]), so that the divider and
-//! the power, which bound it, work beside the sums.
+//! weights can be computed in the same loop ([`add_block_cucker_smale`]), so that the divider
+//! works beside the sums (the square root's way; the power's long chains run better in loops
+//! of their own, used for an agent's own tile only). Two tiles' pairs at once, each weight
+//! computed once, are [`add_tile_pair`]'s ([`super::pairs`]).
 
 use crate::det_math;
 use crate::simd::{CheckedUnit, VectorUnit};

@@ -130,8 +130,8 @@ impl Exec {
         }
     }
 
-    /// `task(i)` for every `i < tasks`, on the team when there is one (tasks that share data
-    /// must keep to their own parts of it: the caller's proof).
+    /// `task(i)` for every `i < tasks`, on the team when there is one and more than one task
+    /// (tasks that share data must keep to their own parts of it: the caller's proof).
     pub(crate) fn run_tasks(&self, tasks: usize, task: impl Fn(usize) + Sync) {
         self.run(tasks, task);
     }
