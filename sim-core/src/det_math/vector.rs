@@ -136,8 +136,9 @@ mod x86 {
         let uf = _mm512_sub_pd(u, d(REDUX));
         let z = _mm512_sub_pd(t, uf);
         let table = EXP2_TBL.as_ptr().cast::<f64>();
-        // The table's pairs (value, eps) by 128-bit loads, regrouped by two permutes: 0.93× the
-        // time of two gathers in whole runs (N = 10³, β = 0.3, `farm-bench`, 8 pairs).
+        // The table's pairs (value, eps) by 128-bit loads, regrouped by two permutes. Whole runs
+        // (N = 10³, β = 0.3, split loops, `farm-bench`, 8 pairs each) against LLVM's `pow_each`:
+        // 0.93× the time this way, 0.98× with two gathers.
         let mut at = [0u64; 8];
         // SAFETY: `at` holds 8 integers; every index is 2·i with i < TBLSIZE, so the pair it
         // starts is in EXP2_TBL (2·TBLSIZE doubles); the CPU has the feature (this function's).

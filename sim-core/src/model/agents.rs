@@ -378,7 +378,7 @@ impl Model {
             let b = all.range(start..(start + PAIR_BLOCK).min(q.len()));
             let n = b.len();
             // The power's long chains of dependent operations run better in loops of their own
-            // (fused, β = 0.3 took 1.6× the time): only the square root is fused.
+            // (fused, β = 0.3 took 1.6× the time, one run each): only the square root is fused.
             if kernel == (Kernel::CuckerSmale { beta: 0.5 }) && tile::fuses_weights(unit) {
                 let own = tile::Own { shift: tile.start.wrapping_sub(start), lanes };
                 tile::add_block_cucker_smale(unit, sigma, 0.5, [b.x, b.y, b.z], own, &[qx, qy, qz], &mut sums);
