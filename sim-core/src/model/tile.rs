@@ -81,12 +81,22 @@ pub(crate) fn add_block_cucker_smale(
 ) {
     let n = x.len();
     assert!(y.len() == n && z.len() == n, "a block");
+    // One instance for the square root and one for the power, so that the square root's loop
+    // holds none of the power's code (one for both cost spills: 1.34× the instructions on AVX2).
+    // SAFETY (every arm): as in `add_block`.
     match unit.unit() {
-        // SAFETY: as in `add_block`.
         #[cfg(target_arch = "x86_64")]
-        VectorUnit::Avx512 => unsafe { x86::add_block_cucker_smale_avx512(sigma, beta, [x, y, z], own, q, sums) },
+        VectorUnit::Avx512 if beta == 0.5 => unsafe {
+            x86::cucker_smale_avx512::<true>(sigma, beta, [x, y, z], own, q, sums)
+        },
         #[cfg(target_arch = "x86_64")]
-        VectorUnit::Avx2 => unsafe { x86::add_block_cucker_smale_avx2(sigma, beta, [x, y, z], own, q, sums) },
+        VectorUnit::Avx512 => unsafe { x86::cucker_smale_avx512::<false>(sigma, beta, [x, y, z], own, q, sums) },
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx2 if beta == 0.5 => unsafe {
+            x86::cucker_smale_avx2::<true>(sigma, beta, [x, y, z], own, q, sums)
+        },
+        #[cfg(target_arch = "x86_64")]
+        VectorUnit::Avx2 => unsafe { x86::cucker_smale_avx2::<false>(sigma, beta, [x, y, z], own, q, sums) },
         _ => add_block_cucker_smale_scalar(sigma, beta, [x, y, z], own, q, sums),
     }
 }
@@ -272,40 +282,14 @@ mod x86 {
         }
     }
 
-    /// [`super::add_block_cucker_smale`] on one 512-bit vector of lanes.
+    /// [`super::add_block_cucker_smale`] on one 512-bit vector of lanes, with the square root
+    /// (`HALF`, for β = ½) or the power.
     ///
     /// # Safety
     ///
     /// The CPU has AVX-512 F and DQ; `y`, `z` are as long as `x`.
     #[target_feature(enable = "avx512f,avx512dq")]
-    pub(super) unsafe fn add_block_cucker_smale_avx512(
-        sigma: f64,
-        beta: f64,
-        [x, y, z]: [&[f64]; 3],
-        own: Own,
-        q: &TilePositions,
-        sums: &mut TileSums,
-    ) {
-        // Two loops, so that the square root's holds none of the power's code (which cost it
-        // spills: 1.34× the instructions on AVX2).
-        // SAFETY: the caller's contract.
-        unsafe {
-            if beta == 0.5 {
-                cucker_smale_avx512::<true>(sigma, beta, [x, y, z], own, q, sums)
-            } else {
-                cucker_smale_avx512::<false>(sigma, beta, [x, y, z], own, q, sums)
-            }
-        }
-    }
-
-    /// [`add_block_cucker_smale_avx512`] with the square root (`HALF`) or the power.
-    ///
-    /// # Safety
-    ///
-    /// As [`add_block_cucker_smale_avx512`]'s.
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512dq")]
-    unsafe fn cucker_smale_avx512<const HALF: bool>(
+    pub(super) unsafe fn cucker_smale_avx512<const HALF: bool>(
         sigma: f64,
         beta: f64,
         [x, y, z]: [&[f64]; 3],
@@ -336,40 +320,14 @@ mod x86 {
         }
     }
 
-    /// [`super::add_block_cucker_smale`] on two 256-bit vectors of lanes.
+    /// [`super::add_block_cucker_smale`] on two 256-bit vectors of lanes, with the square root
+    /// (`HALF`, for β = ½) or the power.
     ///
     /// # Safety
     ///
     /// The CPU has AVX2; `y`, `z` are as long as `x`.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn add_block_cucker_smale_avx2(
-        sigma: f64,
-        beta: f64,
-        [x, y, z]: [&[f64]; 3],
-        own: Own,
-        q: &TilePositions,
-        sums: &mut TileSums,
-    ) {
-        // Two loops, so that the square root's holds none of the power's code (which cost it
-        // spills: 1.34× the instructions on AVX2).
-        // SAFETY: the caller's contract.
-        unsafe {
-            if beta == 0.5 {
-                cucker_smale_avx2::<true>(sigma, beta, [x, y, z], own, q, sums)
-            } else {
-                cucker_smale_avx2::<false>(sigma, beta, [x, y, z], own, q, sums)
-            }
-        }
-    }
-
-    /// [`add_block_cucker_smale_avx2`] with the square root (`HALF`) or the power.
-    ///
-    /// # Safety
-    ///
-    /// As [`add_block_cucker_smale_avx2`]'s.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn cucker_smale_avx2<const HALF: bool>(
+    pub(super) unsafe fn cucker_smale_avx2<const HALF: bool>(
         sigma: f64,
         beta: f64,
         [x, y, z]: [&[f64]; 3],
